@@ -1,0 +1,35 @@
+# Set-up and entry points. `make demo` and `make test` work on a fresh machine.
+PY ?= python3
+VENV := .venv
+BIN := $(VENV)/bin
+STAMP := $(VENV)/.installed
+
+.PHONY: demo test lint bench clean
+
+$(BIN)/python:
+	$(PY) -m venv $(VENV)
+	$(BIN)/pip install --upgrade pip
+
+# torch first, pinned: on this machine 2.13.0 is a local CPU wheel; a plain `torch`
+# requirement would pull a multi-GB CUDA build.
+$(STAMP): pyproject.toml | $(BIN)/python
+	$(BIN)/pip install torch==2.13.0
+	$(BIN)/pip install -e ".[dev,sb3]"
+	touch $(STAMP)
+
+install: $(STAMP)
+
+demo: $(STAMP)
+	$(BIN)/dyngrasp bench --env ConveyorGrasp-v0 --policy expert --episodes 10 --seed 0 \
+		--out out/demo.json --video out/demo.mp4
+	$(BIN)/dyngrasp sweep --env ConveyorGrasp-v0 --policy expert --param conveyor.speed \
+		--values 0.02,0.05,0.1 --episodes 5 --seed 0 --plot out/demo_sweep.png
+
+test: $(STAMP)
+	$(BIN)/python -m pytest -q
+
+lint: $(STAMP)
+	$(BIN)/ruff check .
+
+clean:
+	rm -rf $(VENV) out *.egg-info

@@ -1,0 +1,50 @@
+# Defaults of HandoverGrasp-v0. Every gym.make kwarg overrides a key here.
+obs_mode: rgbd          # rgbd | state (state drops the images)
+objects: seen           # seen | similar | novel | all | a folder of .urdf/.obj files
+sim:
+  physics_hz: 240.0
+  control_hz: 20.0
+  solver_iterations: 10
+  gravity: -9.81
+robot:
+  control_mode: ee_twist        # ee_twist | joint_velocity
+  max_linear_speed: 0.6         # m/s at |action| = 1
+  max_angular_speed: 2.0        # rad/s at |action| = 1
+  joint_speed_fraction: 1.0     # of the URDF joint speed limits
+  dls_damping: 0.05             # damped least squares lambda
+  gripper_force: 40.0           # N per finger
+  gripper_speed: 0.1            # m/s per finger
+  finger_friction: 1.2
+  home: [0.0, -0.6, 0.0, -2.4, 0.0, 1.8, 0.785]
+camera:
+  mount: fixed                  # fixed | wrist
+  width: 640
+  height: 360
+  fov_y_deg: 50.0
+  eye: [1.2, 0.0, 0.9]
+  target: [0.45, 0.0, 0.3]
+  wrist_offset: [0.05, 0.0, -0.05]   # in the hand frame, m
+  wrist_pitch_deg: 20.0
+  near: 0.05
+  far: 3.0
+  renderer: auto                # auto | raycast | tiny (PyBullet TinyRenderer)
+  depth_noise: 0.0              # m, std of Gaussian noise on depth
+  dropout: 0.0                  # fraction of pixels with no reading
+  latency_steps: 0              # control steps between capture and delivery
+  frame_every: 1                # control steps per frame
+task:
+  time_limit: 15.0              # s
+  lift_height: 0.10             # m above the pick height
+  hold_time: 1.0                # s held between both fingers
+  reward_mode: sparse           # sparse | dense
+handover:
+  motion: reach_hold            # reach_hold | reach_move
+  reach_time: [1.5, 2.5]        # s, minimum-jerk reach duration
+  start_region: [0.9, 1.1, -0.5, 0.5, 0.2, 0.4]       # x0 x1 y0 y1 z0 z1, m: outside the workspace
+  handover_region: [0.4, 0.6, -0.2, 0.2, 0.2, 0.4]    # where the hand stops, m
+  tremor_amplitude: 0.003       # m
+  tremor_hz: 6.0
+  drift_speed: 0.01             # m/s, slow random drift while holding
+  move_speed: 0.05              # m/s (reach_move)
+  release_time: 0.1             # s both fingers on the object before the hand lets go
+  retreat_speed: 0.15           # m/s after release

@@ -1,0 +1,210 @@
+"""Privileged expert: reads object poses, velocities and meshes from ``info`` and the
+catalogue, and intercepts with a top-down grasp (pre-grasp above the predicted pose,
+descend while tracking, close, lift, hold). It proves the scenes are solvable and is
+the tier-0 baseline perception-based systems are compared against.
+
+Works with ``robot.control_mode="ee_twist"`` (the default).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from dyngrasp.objects import CatalogueObject, catalogue, get_object
+
+__all__ = ["ExpertPolicy"]
+
+MAX_GRASP_WIDTH = 0.072  # m: the Panda opens 0.08 m; keep a margin for the fingers' approach
+PREGRASP_HEIGHT = 0.10  # m above the grasp point
+LIFT_HEIGHT = 0.16  # m above the pick point (success needs 0.10)
+FINGER_CLEARANCE = 0.02  # m: grasp point above any support surface (fingertips reach ~1.1 cm lower)
+
+
+class ExpertPolicy:
+    """Scripted interceptor. ``act(obs, info) -> action`` for the 7-D ``ee_twist`` action."""
+
+    def __init__(self, env) -> None:
+        u = env.unwrapped
+        if u.cfg.robot.control_mode != "ee_twist":
+            raise ValueError("the expert drives robot.control_mode='ee_twist'")
+        self.env = u
+        self.vmax = u.cfg.robot.max_linear_speed
+        self.wmax = u.cfg.robot.max_angular_speed
+        self.dt = u.control_dt
+        self.scene = u.scene
+        self._user_objects: dict[str, CatalogueObject] = {}
+        if u.cfg.objects not in ("seen", "similar", "novel", "all"):
+            self._user_objects = {o.name: o for o in catalogue(u.cfg.objects)}
+        self.reset(None, {})
+
+    # ------------------------------------------------------------------ API
+    def reset(self, obs, info) -> None:
+        self.phase = "approach"
+        self.target: str | None = None
+        self.grasp_yaw_obj = 0.0  # closing direction, in the object frame (rad)
+        self.grasp_dz = 0.0  # grasp point height relative to the object centre (m)
+        self.timer = 0.0
+        self.pick_z = 0.0
+        self.failures: dict[str, int] = {}
+        self.home_z = 0.45
+
+    def act(self, obs: dict, info: dict) -> np.ndarray:
+        robot = obs["robot"]
+        ee = robot[14:17].astype(float)
+        R_ee = Rotation.from_quat(robot[17:21])
+        width = float(robot[21])
+        objects = {o["name"]: o for o in info.get("objects", [])}
+        self.timer += self.dt
+
+        if self.target is not None and self.target not in objects:  # removed (clutter success) or gone
+            self._start_over()
+        if self.target is None:
+            self.target = self._choose(objects, ee)
+            if self.target is None:
+                return self._servo(ee, R_ee, np.array([0.45, 0.0, self.home_z]), None, np.zeros(3), close=False)
+            self._plan_grasp(objects[self.target], objects)
+
+        o = objects[self.target]
+        p, v = np.asarray(o["position"]), np.asarray(o["linear_velocity"])
+        q = Rotation.from_quat(o["quaternion"])
+        grasp = p + np.array([0.0, 0.0, self.grasp_dz])
+        yaw = q.as_euler("zyx")[0] + self.grasp_yaw_obj
+
+        if self.phase == "approach":
+            lead = min(1.5, np.linalg.norm(grasp[:2] - ee[:2]) / (0.6 * self.vmax) + 0.3)
+            tgt = grasp + v * lead + np.array([0, 0, PREGRASP_HEIGHT])
+            if np.linalg.norm(tgt[:2] - ee[:2]) < 0.04 and abs(tgt[2] - ee[2]) < 0.08 and self._yaw_ok(R_ee, yaw):
+                self.phase, self.timer = "descend", 0.0
+            return self._servo(ee, R_ee, tgt, yaw, v, close=False)
+        if self.phase == "descend":
+            tgt = grasp + v * 0.15
+            if np.linalg.norm(grasp - ee) < 0.012 or self.timer > 2.5:
+                self.phase, self.timer = "close", 0.0
+            return self._servo(ee, R_ee, tgt, yaw, v, close=False)
+        if self.phase == "close":
+            if self.timer > 0.45:
+                if width < 0.004:  # closed on nothing
+                    return self._fail()
+                self.phase, self.timer, self.pick_z = "lift", 0.0, ee[2]
+            return self._servo(ee, R_ee, grasp + v * 0.1, yaw, v, close=True)
+        # lift and hold: straight up, stop, keep the gripper closed
+        tgt = np.array([ee[0], ee[1], self.pick_z + LIFT_HEIGHT])
+        if width < 0.004 or (self.timer > 4.0 and self.scene == "clutter"):
+            return self._fail()
+        return self._servo(ee, R_ee, tgt, None, np.zeros(3), close=True, kp=4.0)
+
+    # ------------------------------------------------------------------ planning
+    def _start_over(self) -> None:
+        self.target, self.phase, self.timer = None, "approach", 0.0
+
+    def _fail(self) -> np.ndarray:
+        if self.target is not None:
+            self.failures[self.target] = self.failures.get(self.target, 0) + 1
+        self._start_over()
+        a = np.zeros(7)
+        a[2] = 0.5  # open and back off upward
+        a[6] = -1.0
+        return a
+
+    def _catalogue_object(self, name: str) -> CatalogueObject:
+        return self._user_objects.get(name) or get_object(name)
+
+    def _choose(self, objects: dict, ee: np.ndarray) -> str | None:
+        best, best_score = None, -np.inf
+        for name, o in objects.items():
+            if self.failures.get(name, 0) >= 2:
+                continue
+            p = np.asarray(o["position"])
+            if self.scene == "conveyor":
+                if p[1] > 0.25 or p[2] < 0.03:  # too far downstream to catch, or fell off
+                    continue
+                score = p[1]  # the most downstream object first
+            elif self.scene == "clutter":
+                top = p[2] + 0.5 * float(np.max(o["extents"]))
+                score = top - 0.2 * np.linalg.norm(p[:2] - ee[:2])
+            else:
+                score = 0.0
+            if score > best_score:
+                best, best_score = name, score
+        return best
+
+    def _plan_grasp(self, o: dict, objects: dict) -> None:
+        """Pick the closing direction (object frame) and height of a top-down grasp."""
+        obj = self._catalogue_object(o["object"])
+        R = Rotation.from_quat(o["quaternion"])
+        pts = R.apply(obj.mesh().vertices)  # world-aligned, centred at the object
+        zmin, zmax = pts[:, 2].min(), pts[:, 2].max()
+        support = self._support_z(o)
+        # 2 cm below the top, but never with the fingertips near the support
+        dz = min(max(zmax - 0.02, support - o["position"][2] + FINGER_CLEARANCE), zmax - 0.002)
+        band = pts[(pts[:, 2] > dz - 0.02) & (pts[:, 2] < dz + 0.02)]
+        band = band if len(band) >= 3 else pts
+        others = [np.asarray(x["position"]) for n, x in objects.items() if n != o["name"]]
+        best, best_w = 0.0, np.inf
+        yaws = np.deg2rad(np.arange(0, 180, 5))
+        if self.scene == "handover":  # fingers across world y, past the giver's palm on the +x side
+            yaws = np.deg2rad(np.arange(75, 110, 5))
+        for th in yaws:
+            d = np.array([np.cos(th), np.sin(th), 0.0])
+            proj = band @ d
+            w = proj.max() - proj.min()
+            if others:  # fingers must not land on a neighbour (centres within 6 cm of a finger)
+                fingers = [o["position"] + d * (proj.max() + 0.012), o["position"] + d * (proj.min() - 0.012)]
+                if any(np.linalg.norm((f - q)[:2]) < 0.035 for f in fingers for q in others):
+                    w += 0.05
+            if w < best_w:
+                best, best_w = th, w
+        world_yaw_obj = R.as_euler("zyx")[0]
+        self.grasp_yaw_obj = best - world_yaw_obj
+        self.grasp_dz = dz
+        self.phase, self.timer = "approach", 0.0
+
+    def _support_z(self, o: dict) -> float:
+        u = self.env
+        if self.scene == "conveyor":
+            return u.cfg.scene.belt_height
+        if self.scene == "clutter":
+            return 0.0
+        return o["position"][2] - 0.5 * float(o["extents"][2])  # keep the fingertips above the object's bottom
+
+    # ------------------------------------------------------------------ control
+    def _yaw_ok(self, R_ee: Rotation, yaw: float) -> bool:
+        err = self._rot_error(R_ee, yaw)
+        return np.linalg.norm(err) < 0.15
+
+    @staticmethod
+    def _target_rotation(yaw: float, R_ee: Rotation) -> Rotation:
+        # EE z axis points down; y (closing) along the yaw direction; pick yaw or yaw+pi, whichever is nearer
+        best = None
+        for y in (yaw, yaw + np.pi):
+            zax = np.array([0.0, 0.0, -1.0])
+            yax = np.array([np.cos(y), np.sin(y), 0.0])
+            xax = np.cross(yax, zax)
+            Rt = Rotation.from_matrix(np.stack([xax, yax, zax], axis=1))
+            err = np.linalg.norm((Rt * R_ee.inv()).as_rotvec())
+            if best is None or err < best[0]:
+                best = (err, Rt)
+        return best[1]
+
+    def _rot_error(self, R_ee: Rotation, yaw: float | None) -> np.ndarray:
+        if yaw is None:  # keep pointing down, any yaw
+            z = R_ee.apply([0.0, 0.0, 1.0])
+            axis = np.cross(z, [0.0, 0.0, -1.0])
+            s = np.linalg.norm(axis)
+            ang = np.arctan2(s, np.dot(z, [0.0, 0.0, -1.0]))
+            return axis / s * ang if s > 1e-9 else np.zeros(3)
+        Rt = self._target_rotation(yaw, R_ee)
+        return (Rt * R_ee.inv()).as_rotvec()
+
+    def _servo(self, ee, R_ee, target, yaw, feedforward, close: bool, kp: float = 5.0) -> np.ndarray:
+        v = kp * (target - ee) + feedforward
+        n = np.linalg.norm(v)
+        if n > self.vmax:
+            v *= self.vmax / n
+        w = 4.0 * self._rot_error(R_ee, yaw)
+        nw = np.linalg.norm(w)
+        if nw > self.wmax:
+            w *= self.wmax / nw
+        a = np.concatenate([v / self.vmax, w / self.wmax, [1.0 if close else -1.0]])
+        return np.clip(a, -1.0, 1.0).astype(np.float32)
