@@ -10,8 +10,9 @@ Sources:
 
 Every object's body frame sits at the centre of its mesh bounding box, so poses are
 comparable across sources. Sizes are normalised to everyday graspable objects (the
-shortest side 3-5.5 cm, the middle one at most 6.5 cm, the longest at most 11 cm; fixed per object), masses come from the convex
-hull volume at 500 kg/m^3 clipped to [0.03, 0.4] kg. Pure numpy/trimesh: no pybullet.
+shortest side 3-5.5 cm, the middle one at most 6.5 cm, the longest at most 11 cm; fixed
+per object), masses come from the convex hull volume at 500 kg/m^3 clipped to
+[0.03, 0.4] kg. Pure numpy/trimesh: no pybullet.
 """
 
 from __future__ import annotations
@@ -33,6 +34,8 @@ MASS_RANGE = (0.03, 0.4)  # kg
 SIZE_RANGE = (0.03, 0.055)  # shortest side, metres (fixed per object by its name)
 MAX_MID, MAX_LONG = 0.065, 0.11  # caps on the middle and longest sides: a Panda grasp always fits
 FRICTION = 0.8
+# random_urdfs meshes that are broken in pybullet_data (found by scanning all 1000: 168 has NaN vertices)
+BROKEN_RANDOM_URDFS = frozenset({168})
 
 # (file relative to pybullet_data, display name); visual meshes with watertight-enough geometry
 _EVERYDAY = [
@@ -238,7 +241,8 @@ def _user_folder(path: Path) -> list[CatalogueObject]:
                 offset=tuple(float(c) for c in (lo + hi) / 2), rgba=_palette(_unit_hash(name)),
             )
             m = obj.mesh()
-            out.append(CatalogueObject(**{**obj.__dict__, "mass": _mass_from(m), "extents": tuple(float(e) for e in m.extents)}))
+            ext = tuple(float(e) for e in m.extents)
+            out.append(CatalogueObject(**{**obj.__dict__, "mass": _mass_from(m), "extents": ext}))
     if not out:
         raise ValueError(f"object folder {str(path)!r} holds no .urdf or .obj files")
     return out
@@ -252,9 +256,9 @@ def _novel_by_name() -> dict[str, CatalogueObject]:
 def object_names(split: str) -> list[str]:
     """Names of the objects in a split (cheap: no mesh is loaded)."""
     if split == "seen":
-        return [f"random_{i:03d}" for i in range(0, 700)]
+        return [f"random_{i:03d}" for i in range(0, 700) if i not in BROKEN_RANDOM_URDFS]
     if split == "similar":
-        return [f"random_{i:03d}" for i in range(700, 1000)]
+        return [f"random_{i:03d}" for i in range(700, 1000) if i not in BROKEN_RANDOM_URDFS]
     if split == "novel":
         return list(_novel_by_name())
     if split == "all":

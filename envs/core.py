@@ -115,7 +115,8 @@ class GraspEnv(gym.Env, EzPickle):
         if self.cfg.task.reward_mode == "sparse":
             reward = 1.0 if ev["success"] else 0.0
         else:
-            reward = self.task.dense_reward() + (10.0 if ev["success"] else 0.0) - (5.0 if terminated and not ev["success"] else 0.0)
+            failed = terminated and not ev["success"]
+            reward = self.task.dense_reward() + (10.0 if ev["success"] else 0.0) - (5.0 if failed else 0.0)
         frame = self.camera.step(self.np_random) if self.cfg.obs_mode == "rgbd" else None
         self._done = terminated or truncated
         return self._obs(frame), float(reward), bool(terminated), truncated, self._info(ev)
@@ -135,7 +136,8 @@ class GraspEnv(gym.Env, EzPickle):
         robot = np.clip(self.robot.state(), -ROBOT_BOUND, ROBOT_BOUND).astype(np.float32)
         if frame is None:
             return {"robot": robot}
-        return {"rgb": frame.rgb, "depth": frame.depth, "robot": robot}
+        # copies: a frame is reused while latency or frame_every hold it, and observations must not alias
+        return {"rgb": frame.rgb.copy(), "depth": frame.depth.copy(), "robot": robot}
 
     def _info(self, ev: dict | None = None) -> dict:
         ev = self.task.evaluate() if ev is None else ev
@@ -148,8 +150,9 @@ class GraspEnv(gym.Env, EzPickle):
 
     def frame(self, obs: dict) -> RGBDFrame:
         """The observation's images as an :class:`RGBDFrame` (with the camera's K and current pose)."""
-        return obs_to_frame(obs, self.camera.K, self.camera.last.T_world_cam if self.camera.last else self.camera.T_world_cam,
-                            self.camera.last.stamp if self.camera.last else 0.0)
+        last = self.camera.last
+        T = last.T_world_cam if last is not None else self.camera.T_world_cam
+        return obs_to_frame(obs, self.camera.K, T, last.stamp if last is not None else 0.0)
 
 
 def obs_to_frame(obs: dict, K: np.ndarray, T_world_cam: np.ndarray, stamp: float = 0.0) -> RGBDFrame:

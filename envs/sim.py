@@ -256,7 +256,8 @@ class Sim:
         uid = self.body_id(name)
         for j, q, f in zip(joints, positions, forces):
             kw = {"maxVelocity": float(max_velocity)} if max_velocity is not None else {}
-            self.client.setJointMotorControl2(uid, j, pb.POSITION_CONTROL, targetPosition=float(q), force=float(f), **kw)
+            self.client.setJointMotorControl2(uid, j, pb.POSITION_CONTROL, targetPosition=float(q), force=float(f),
+                                              **kw)
 
     def link_pose(self, name: str, link: int) -> tuple[np.ndarray, np.ndarray]:
         """World pose of a link's URDF frame."""
@@ -264,21 +265,6 @@ class Sim:
             return self.get_pose(name)
         s = self.client.getLinkState(self.body_id(name), link, computeForwardKinematics=True)
         return np.array(s[4]), np.array(s[5])
-
-    def link_com_poses(self, name: str, links) -> list[tuple[np.ndarray, np.ndarray]]:
-        """World poses of links' centre-of-mass frames (link -1 = base)."""
-        uid = self.body_id(name)
-        out = []
-        links = list(links)
-        rest = [link for link in links if link >= 0]
-        states = dict(zip(rest, self.client.getLinkStates(uid, rest, computeForwardKinematics=True))) if rest else {}
-        for link in links:
-            if link < 0:
-                p, q = self.client.getBasePositionAndOrientation(uid)
-            else:
-                p, q = states[link][0], states[link][1]
-            out.append((np.array(p), np.array(q)))
-        return out
 
     def jacobian(self, name: str, link: int, q_movable, local_point=(0, 0, 0)) -> tuple[np.ndarray, np.ndarray]:
         """Linear and angular Jacobians (3 x n_movable) of a point on a link, world frame."""

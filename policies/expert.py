@@ -18,6 +18,9 @@ __all__ = ["ExpertPolicy"]
 MAX_GRASP_WIDTH = 0.072  # m: the Panda opens 0.08 m; keep a margin for the fingers' approach
 PREGRASP_HEIGHT = 0.10  # m above the grasp point
 LIFT_HEIGHT = 0.16  # m above the pick point (success needs 0.10)
+LIFT_SPEED = 0.2  # m/s, top lifting speed
+LIFT_ACCEL = 0.8  # m/s^2, lifting speed ramp
+DESCEND_SPEED = 0.25  # m/s, top descending speed (slows to 3 cm/s at the grasp height)
 FINGER_CLEARANCE = 0.02  # m: grasp point above any support surface (fingertips reach ~1.1 cm lower)
 
 
@@ -48,6 +51,12 @@ class ExpertPolicy:
         self.pick_z = 0.0
         self.failures: dict[str, int] = {}
         self.home_z = 0.45
+        self.v_est = np.zeros(3)  # smoothed velocity of the target's carrier (m/s)
+        self.close_origin = np.zeros(3)
+        self.close_v = np.zeros(3)
+        self.close_yaw = 0.0
+        self.lift_xy = np.zeros(2)
+        self.width_hist: list[float] = []
 
     def act(self, obs: dict, info: dict) -> np.ndarray:
         robot = obs["robot"]
@@ -64,35 +73,58 @@ class ExpertPolicy:
             if self.target is None:
                 return self._servo(ee, R_ee, np.array([0.45, 0.0, self.home_z]), None, np.zeros(3), close=False)
             self._plan_grasp(objects[self.target], objects)
+            self.v_est = np.asarray(objects[self.target]["linear_velocity"], float)
 
         o = objects[self.target]
         p, v = np.asarray(o["position"]), np.asarray(o["linear_velocity"])
         q = Rotation.from_quat(o["quaternion"])
         grasp = p + np.array([0.0, 0.0, self.grasp_dz])
         yaw = q.as_euler("zyx")[0] + self.grasp_yaw_obj
+        if self.phase in ("approach", "descend"):
+            # smoothed carrier velocity; frozen once the fingers may touch the object, so that the
+            # tracking never feeds the object's own reaction to the fingers back into the arm
+            self.v_est = 0.7 * self.v_est + 0.3 * v
 
         if self.phase == "approach":
             lead = min(1.5, np.linalg.norm(grasp[:2] - ee[:2]) / (0.6 * self.vmax) + 0.3)
-            tgt = grasp + v * lead + np.array([0, 0, PREGRASP_HEIGHT])
-            if np.linalg.norm(tgt[:2] - ee[:2]) < 0.04 and abs(tgt[2] - ee[2]) < 0.08 and self._yaw_ok(R_ee, yaw):
+            tgt = grasp + self.v_est * lead + np.array([0, 0, PREGRASP_HEIGHT])
+            if np.linalg.norm(tgt[:2] - ee[:2]) < 0.03 and abs(tgt[2] - ee[2]) < 0.05 and self._yaw_ok(R_ee, yaw):
                 self.phase, self.timer = "descend", 0.0
-            return self._servo(ee, R_ee, tgt, yaw, v, close=False)
+            return self._servo(ee, R_ee, tgt, yaw, self.v_est, close=False)
         if self.phase == "descend":
-            tgt = grasp + v * 0.15
-            if np.linalg.norm(grasp - ee) < 0.012 or self.timer > 2.5:
+            # come down along the predicted path, slowing near the grasp height
+            tgt = grasp + self.v_est * 0.1
+            dz = ee[2] - tgt[2]
+            vz = -float(np.clip(3.0 * dz, 0.03, DESCEND_SPEED)) if dz > 0 else -3.0 * dz
+            v_cmd = 5.0 * (tgt - ee) + self.v_est
+            v_cmd[2] = vz + self.v_est[2]
+            if (np.linalg.norm((grasp - ee)[:2]) < 0.008 and abs(grasp[2] - ee[2]) < 0.006) or self.timer > 3.0:
                 self.phase, self.timer = "close", 0.0
-            return self._servo(ee, R_ee, tgt, yaw, v, close=False)
+                self.close_origin, self.close_v = ee.copy(), self.v_est.copy()
+                self.close_yaw = yaw
+                self.width_hist = [width]
+            return self._twist(R_ee, v_cmd, yaw, close=False)
         if self.phase == "close":
-            if self.timer > 0.45:
+            # keep moving with the carrier as it was before contact; wait for the fingers to settle
+            tgt = self.close_origin + self.close_v * self.timer
+            self.width_hist.append(width)
+            settled = len(self.width_hist) > 4 and abs(self.width_hist[-1] - self.width_hist[-4]) < 0.0006
+            if (self.timer > 0.3 and settled) or self.timer > 1.0:
                 if width < 0.004:  # closed on nothing
                     return self._fail()
                 self.phase, self.timer, self.pick_z = "lift", 0.0, ee[2]
-            return self._servo(ee, R_ee, grasp + v * 0.1, yaw, v, close=True)
-        # lift and hold: straight up, stop, keep the gripper closed
-        tgt = np.array([ee[0], ee[1], self.pick_z + LIFT_HEIGHT])
-        if width < 0.004 or (self.timer > 4.0 and self.scene == "clutter"):
+                self.lift_xy = ee[:2].copy()
+            return self._servo(ee, R_ee, tgt, self.close_yaw, self.close_v, close=True)
+        # lift and hold: straight up with a gentle speed ramp, stop, keep the gripper closed
+        if width < 0.004 or (self.timer > 5.0 and self.scene == "clutter"):
             return self._fail()
-        return self._servo(ee, R_ee, tgt, None, np.zeros(3), close=True, kp=4.0)
+        vz_max = min(LIFT_SPEED, LIFT_ACCEL * self.timer + 0.02)
+        carry = self.close_v * max(0.0, 1.0 - self.timer / 0.3)  # fade the carrier motion out
+        self.lift_xy = self.lift_xy + carry[:2] * self.dt
+        tgt = np.array([self.lift_xy[0], self.lift_xy[1], self.pick_z + LIFT_HEIGHT])
+        v_cmd = 4.0 * (tgt - ee) + np.array([carry[0], carry[1], 0.0])
+        v_cmd[2] = float(np.clip(v_cmd[2], -vz_max, vz_max))
+        return self._twist(R_ee, v_cmd, self.close_yaw, close=True)
 
     # ------------------------------------------------------------------ planning
     def _start_over(self) -> None:
@@ -198,7 +230,11 @@ class ExpertPolicy:
         return (Rt * R_ee.inv()).as_rotvec()
 
     def _servo(self, ee, R_ee, target, yaw, feedforward, close: bool, kp: float = 5.0) -> np.ndarray:
-        v = kp * (target - ee) + feedforward
+        return self._twist(R_ee, kp * (target - ee) + feedforward, yaw, close)
+
+    def _twist(self, R_ee: Rotation, v: np.ndarray, yaw: float | None, close: bool) -> np.ndarray:
+        """Action for linear velocity ``v`` (m/s, capped) and a top-down orientation at ``yaw``."""
+        v = np.array(v, dtype=float)
         n = np.linalg.norm(v)
         if n > self.vmax:
             v *= self.vmax / n

@@ -31,7 +31,8 @@ class ConveyorTask(Task):
             self.surface_z = self.platforms.surface_z
             for i, obj in enumerate(objs):
                 a = angles[i]
-                pos = [c.curve_radius * np.cos(a), c.curve_radius * np.sin(a), self.surface_z + obj.extents[2] / 2 + 0.002]
+                z = self.surface_z + obj.extents[2] / 2 + 0.002
+                pos = [c.curve_radius * np.cos(a), c.curve_radius * np.sin(a), z]
                 yaw = Rotation.from_euler("z", rng.uniform(0, 2 * np.pi)).as_quat()
                 self.spawn(f"object_{i}", obj, pos, yaw)
         else:

@@ -49,7 +49,8 @@ class HandoverTask(Task):
     def update_scene(self, t: float, dt: float) -> None:
         name = "object_0"
         if self.hand.holding:
-            both = self.robot.gripper_closed and all(self._contacts.get((link, name), 0.0) > 0.0 for link in FINGER_LINKS)
+            touching = all(self._contacts.get((link, name), 0.0) > 0.0 for link in FINGER_LINKS)
+            both = self.robot.gripper_closed and touching
             self._release_timer = self._release_timer + dt if both else 0.0
             if self._release_timer >= self.cfg.scene.release_time - 1e-6:
                 self.hand.release(t)
