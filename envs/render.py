@@ -127,12 +127,17 @@ class RaycastRenderer:
         remap[np.asarray(static0, dtype=int)] = np.asarray(static, dtype=int)
         z, seg = z0.copy(), remap[seg0]
         nrm = np.zeros((n, 3))
-        touched = []
+        jobs = []
         for i, p in enumerate(self._parts):
             if not p.static:
-                sel = self._cast(i, p, poses[i], T_world_cam, K, dirs, width, height, near, z, seg, nrm)
-                if sel is not None:
-                    touched.append(sel)
+                rays = self._rays(p, poses[i], T_world_cam, K, dirs, width, height, near)
+                if rays is not None:
+                    jobs.append((i, rays[0], _pool().submit(self._run, p.scene, rays[1], rays[2])))
+        touched = []
+        for i, idx, fut in jobs:  # merged in part order: the image does not depend on thread timing
+            sel = self._merge(i, idx, *fut.result(), poses[i], near, z, seg, nrm)
+            if sel is not None:
+                touched.append(sel)
         rgb = rgb0.copy()
         if touched:
             dyn = np.unique(np.concatenate(touched))
@@ -154,7 +159,8 @@ class RaycastRenderer:
                 cache[(body, link)] = T
         return [cache[(p.body, p.link)] for p in self._parts]
 
-    def _cast(self, i, p: _Part, T_world_part, T_world_cam, K, dirs, width, height, near, z, seg, nrm) -> None:
+    def _rays(self, p: _Part, T_world_part, T_world_cam, K, dirs, width, height, near):
+        """Pixels that may see part ``p`` and their rays in the part's frame, or None."""
         T_cam_part = invert_transform(T_world_cam) @ T_world_part
         hull_cam = p.hull @ T_cam_part[:3, :3].T + T_cam_part[:3, 3]
         if (hull_cam[:, 2] <= near).all():
@@ -163,15 +169,12 @@ class RaycastRenderer:
             idx = np.arange(width * height)
         else:
             uv = hull_cam[:, :2] / hull_cam[:, 2:3] * [K[0, 0], K[1, 1]] + [K[0, 2], K[1, 2]]
-            lo = np.floor(uv.min(0)).astype(int) - 1
-            hi = np.ceil(uv.max(0)).astype(int) + 1
-            lo = np.maximum(lo, 0)
-            hi = np.minimum(hi, [width, height])
+            lo = np.maximum(np.floor(uv.min(0)).astype(int) - 1, 0)
+            hi = np.minimum(np.ceil(uv.max(0)).astype(int) + 1, [width, height])
             if (hi <= lo).any():
                 return None
             mask = np.zeros((hi[1] - lo[1], hi[0] - lo[0]), np.uint8)
-            pts = np.round((uv - lo) * 4).astype(np.int32)
-            hull2d = cv2.convexHull(pts)
+            hull2d = cv2.convexHull(np.round((uv - lo) * 4).astype(np.int32))
             cv2.fillConvexPoly(mask, hull2d, 1, lineType=cv2.LINE_8, shift=2)
             mask = cv2.dilate(mask, np.ones((3, 3), np.uint8))
             vv, uu = np.nonzero(mask)
@@ -179,19 +182,23 @@ class RaycastRenderer:
             if idx.size == 0:
                 return None
         T_part_cam = invert_transform(T_world_part) @ T_world_cam
-        R = T_part_cam[:3, :3]
-        d = (dirs[idx] @ R.T).astype(np.float32)
+        d = (dirs[idx] @ T_part_cam[:3, :3].T).astype(np.float32)
         o = np.broadcast_to(T_part_cam[:3, 3].astype(np.float32), d.shape).copy()
-        if idx.size > 30000:
-            h = idx.size // 2
-            fs = [_pool().submit(p.scene.run, o[s], d[s], None, "INTERSECT", 1) for s in (slice(0, h), slice(h, None))]
-            rs = [f.result() for f in fs]
-            t = np.concatenate([r["tfar"] for r in rs])
-            ng = np.concatenate([r["Ng"] for r in rs])
-            prim = np.concatenate([r["primID"] for r in rs])
-        else:
-            r = p.scene.run(o, d, None, "INTERSECT", 1)
-            t, ng, prim = r["tfar"], r["Ng"], r["primID"]
+        return idx, o, d
+
+    @staticmethod
+    def _run(scene, o: np.ndarray, d: np.ndarray):
+        r = scene.run(o, d, None, "INTERSECT", 1)  # releases the GIL: parts are cast in parallel
+        return r["tfar"], r["Ng"], r["primID"]
+
+    def _cast(self, i, p: _Part, T_world_part, T_world_cam, K, dirs, width, height, near, z, seg, nrm):
+        rays = self._rays(p, T_world_part, T_world_cam, K, dirs, width, height, near)
+        if rays is None:
+            return None
+        return self._merge(i, rays[0], *self._run(p.scene, rays[1], rays[2]), T_world_part, near, z, seg, nrm)
+
+    @staticmethod
+    def _merge(i, idx, t, ng, prim, T_world_part, near, z, seg, nrm):
         closer = (prim >= 0) & (t < z[idx]) & (t > near)
         if not closer.any():
             return None

@@ -92,13 +92,15 @@ class ExpertPolicy:
                 self.phase, self.timer = "descend", 0.0
             return self._servo(ee, R_ee, tgt, yaw, self.v_est, close=False)
         if self.phase == "descend":
-            # come down along the predicted path, slowing near the grasp height
+            # come down along the predicted path through a funnel: the farther off in xy, the higher
             tgt = grasp + self.v_est * 0.1
-            dz = ee[2] - tgt[2]
-            vz = -float(np.clip(3.0 * dz, 0.03, DESCEND_SPEED)) if dz > 0 else -3.0 * dz
-            v_cmd = 5.0 * (tgt - ee) + self.v_est
+            xy_err = float(np.linalg.norm((tgt - ee)[:2]))
+            z_goal = tgt[2] + float(np.clip(8.0 * (xy_err - 0.004), 0.0, PREGRASP_HEIGHT))
+            dz = ee[2] - z_goal
+            vz = -float(np.clip(3.0 * dz, 0.03, DESCEND_SPEED)) if dz > 0.002 else -5.0 * dz
+            v_cmd = 6.0 * (tgt - ee) + self.v_est
             v_cmd[2] = vz + self.v_est[2]
-            if (np.linalg.norm((grasp - ee)[:2]) < 0.008 and abs(grasp[2] - ee[2]) < 0.006) or self.timer > 3.0:
+            if (np.linalg.norm((grasp - ee)[:2]) < 0.005 and abs(grasp[2] - ee[2]) < 0.005) or self.timer > 3.0:
                 self.phase, self.timer = "close", 0.0
                 self.close_origin, self.close_v = ee.copy(), self.v_est.copy()
                 self.close_yaw = yaw
