@@ -36,7 +36,7 @@ __all__ = [
 ]
 
 MAX_VIDEO_FRAMES = 600
-CLUTTER_KEYS = ("attempts", "successful_attempts", "objects", "remaining", "knocked_off_count")
+CLUTTER_KEYS = ("attempts", "successful_attempts", "num_objects", "remaining", "knocked_off_count")
 _NUMBER = re.compile(r"[-+]?(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?")
 _KEY = re.compile(r"[A-Za-z_][A-Za-z0-9_]*(\.[A-Za-z_][A-Za-z0-9_]*)*")
 
@@ -194,12 +194,9 @@ def _episode_record(env: Any, seed: int, info: dict, steps: int, ret: float) -> 
         "steps": int(steps),
         "return": float(ret),
     }
-    # info["objects"] holds the privileged object list; the clutter count comes from the task itself.
-    task = getattr(env.unwrapped, "task", None)
-    ev = task.evaluate() if task is not None and hasattr(task, "evaluate") else {}
-    if "attempts" in info or "attempts" in ev:
+    if "attempts" in info:
         for k in CLUTTER_KEYS:
-            v = ev.get(k, info.get(k))
+            v = info.get(k)
             if isinstance(_plain(v), (int, float)) and not isinstance(v, bool):
                 rec[k] = int(_plain(v))
     return rec

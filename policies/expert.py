@@ -9,6 +9,7 @@ Works with ``robot.control_mode="ee_twist"`` (the default).
 from __future__ import annotations
 
 import numpy as np
+import trimesh
 from scipy.spatial.transform import Rotation
 
 from dyngrasp.objects import CatalogueObject, catalogue, get_object
@@ -22,6 +23,9 @@ LIFT_SPEED = 0.2  # m/s, top lifting speed
 LIFT_ACCEL = 0.8  # m/s^2, lifting speed ramp
 DESCEND_SPEED = 0.25  # m/s, top descending speed (slows to 3 cm/s at the grasp height)
 FINGER_CLEARANCE = 0.02  # m: grasp point above any support surface (fingertips reach ~1.1 cm lower)
+FINGERTIP_DROP = 0.011  # m: the fingertips reach this far below the grasp point
+PAD_HALF_WIDTH = 0.009  # m: half the finger pad's width (across the closing direction)
+PAD_HALF_HEIGHT = 0.01  # m: the pad reaches this far above the grasp point
 
 
 class ExpertPolicy:
@@ -39,6 +43,7 @@ class ExpertPolicy:
         self._user_objects: dict[str, CatalogueObject] = {}
         if u.cfg.objects not in ("seen", "similar", "novel", "all"):
             self._user_objects = {o.name: o for o in catalogue(u.cfg.objects)}
+        self._surfaces: dict[str, tuple[np.ndarray, np.ndarray]] = {}
         self.reset(None, {})
 
     # ------------------------------------------------------------------ API
@@ -57,6 +62,7 @@ class ExpertPolicy:
         self.close_yaw = 0.0
         self.lift_xy = np.zeros(2)
         self.width_hist: list[float] = []
+        self.grasp_score = 0.0
 
     def act(self, obs: dict, info: dict) -> np.ndarray:
         robot = obs["robot"]
@@ -163,35 +169,64 @@ class ExpertPolicy:
                 best, best_score = name, score
         return best
 
+    def _surface(self, name: str) -> tuple[np.ndarray, np.ndarray]:
+        """Points and outward normals sampled on the object's convex hull (what the physics collides with)."""
+        if name not in self._surfaces:
+            hull = self._catalogue_object(name).mesh().convex_hull
+            pts, faces = trimesh.sample.sample_surface_even(hull, 1500, seed=0)
+            self._surfaces[name] = (np.asarray(pts), np.asarray(hull.face_normals[faces]))
+        return self._surfaces[name]
+
     def _plan_grasp(self, o: dict, objects: dict) -> None:
-        """Pick the closing direction (object frame) and height of a top-down grasp."""
-        obj = self._catalogue_object(o["object"])
+        """Pick the closing direction (object frame) and height of a top-down grasp.
+
+        Candidates (closing yaw, height) are scored on the convex hull under the finger pads:
+        flat, antipodal contact patches on both sides, a narrow opening, no neighbour in the way.
+        """
         R = Rotation.from_quat(o["quaternion"])
-        pts = R.apply(obj.mesh().vertices)  # world-aligned, centred at the object
-        zmin, zmax = pts[:, 2].min(), pts[:, 2].max()
-        support = self._support_z(o)
-        # 2 cm below the top, but never with the fingertips near the support
-        dz = min(max(zmax - 0.02, support - o["position"][2] + FINGER_CLEARANCE), zmax - 0.002)
-        band = pts[(pts[:, 2] > dz - 0.02) & (pts[:, 2] < dz + 0.02)]
-        band = band if len(band) >= 3 else pts
+        pts, normals = self._surface(o["object"])
+        pts, normals = R.apply(pts), R.apply(normals)  # world-aligned, centred at the object
+        zmax = pts[:, 2].max()
+        z_low = self._support_z(o) - o["position"][2] + FINGER_CLEARANCE
+        heights = sorted({float(np.clip(zmax - h, z_low, zmax - 0.004)) for h in (0.012, 0.02, 0.03, 0.04)})
         others = [np.asarray(x["position"]) for n, x in objects.items() if n != o["name"]]
-        best, best_w = 0.0, np.inf
-        yaws = np.deg2rad(np.arange(0, 180, 5))
+        yaws = np.deg2rad(np.arange(0, 180, 7.5))
         if self.scene == "handover":  # fingers across world y, past the giver's palm on the +x side
-            yaws = np.deg2rad(np.arange(75, 110, 5))
+            yaws = np.deg2rad(np.arange(72, 110, 4))
+        best, best_score = (float(yaws[0]), heights[-1]), -np.inf
         for th in yaws:
             d = np.array([np.cos(th), np.sin(th), 0.0])
-            proj = band @ d
-            w = proj.max() - proj.min()
-            if others:  # fingers must not land on a neighbour (centres within 6 cm of a finger)
-                fingers = [o["position"] + d * (proj.max() + 0.012), o["position"] + d * (proj.min() - 0.012)]
-                if any(np.linalg.norm((f - q)[:2]) < 0.035 for f in fingers for q in others):
-                    w += 0.05
-            if w < best_w:
-                best, best_w = th, w
+            side = np.array([-d[1], d[0], 0.0])
+            proj, perp = pts @ d, np.abs(pts @ side)
+            strip = perp < PAD_HALF_WIDTH
+            for dz in heights:
+                # everything the fingers sweep past on the way down must fit in the opening
+                swept = strip & (pts[:, 2] > dz - FINGERTIP_DROP)
+                if swept.sum() < 6:
+                    continue
+                w = proj[swept].max() - proj[swept].min()
+                if w > MAX_GRASP_WIDTH:
+                    continue
+                pad = swept & (pts[:, 2] < dz + PAD_HALF_HEIGHT)
+                hi, lo = proj[swept].max(), proj[swept].min()
+                a_side = pad & (proj > hi - 0.003)
+                b_side = pad & (proj < lo + 0.003)
+                if a_side.sum() < 2 or b_side.sum() < 2:
+                    continue
+                qa = float(np.mean(normals[a_side] @ d))
+                qb = float(np.mean(-(normals[b_side] @ d)))
+                area = min(a_side.sum(), b_side.sum()) / max(swept.sum(), 1)
+                score = min(qa, qb) + 0.5 * min(area, 0.3) - 2.0 * w + 0.5 * (zmax - dz)
+                if others:  # fingers must not land on a neighbour
+                    fingers = [o["position"] + d * (hi + 0.012), o["position"] + d * (lo - 0.012)]
+                    if any(np.linalg.norm((f - q)[:2]) < 0.035 for f in fingers for q in others):
+                        score -= 1.0
+                if score > best_score:
+                    best, best_score = (float(th), dz), score
         world_yaw_obj = R.as_euler("zyx")[0]
-        self.grasp_yaw_obj = best - world_yaw_obj
-        self.grasp_dz = dz
+        self.grasp_yaw_obj = best[0] - world_yaw_obj
+        self.grasp_dz = best[1]
+        self.grasp_score = best_score
         self.phase, self.timer = "approach", 0.0
 
     def _support_z(self, o: dict) -> float:

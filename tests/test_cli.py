@@ -61,8 +61,8 @@ def test_bench_deterministic_clutter():
     b = run_episodes("ClutterGrasp-v0", "random", 2, 11, FAST_OV, video=None, progress=False)
     assert a["per_episode"] == b["per_episode"]
     ep = a["per_episode"][0]
-    assert {"attempts", "successful_attempts", "objects", "remaining", "knocked_off_count"} <= set(ep)
-    assert 6 <= ep["objects"] <= 12
+    assert {"attempts", "successful_attempts", "num_objects", "remaining", "knocked_off_count"} <= set(ep)
+    assert 6 <= ep["num_objects"] <= 12
     assert "attempt_success_rate" in a and "clearance_rate" in a
     # an episode depends only on its own seed (env and policy are reseeded per episode)
     c = run_episodes("ClutterGrasp-v0", "random", 1, 12, FAST_OV, video=None, progress=False)
