@@ -89,7 +89,7 @@ class ExpertPolicy:
         if self.phase in ("approach", "descend"):
             # smoothed carrier velocity; frozen once the fingers may touch the object, so that the
             # tracking never feeds the object's own reaction to the fingers back into the arm
-            self.v_est = 0.7 * self.v_est + 0.3 * v
+            self.v_est = 0.85 * self.v_est + 0.15 * v
 
         if self.phase == "approach":
             lead = min(1.5, np.linalg.norm(grasp[:2] - ee[:2]) / (0.6 * self.vmax) + 0.3)
@@ -100,13 +100,13 @@ class ExpertPolicy:
         if self.phase == "descend":
             # come down along the predicted path through a funnel: the farther off in xy, the higher
             tgt = grasp + self.v_est * 0.1
-            xy_err = float(np.linalg.norm((tgt - ee)[:2]))
-            z_goal = tgt[2] + float(np.clip(8.0 * (xy_err - 0.004), 0.0, PREGRASP_HEIGHT))
+            xy_err = float(np.linalg.norm((grasp - ee)[:2]))
+            z_goal = tgt[2] + float(np.clip(6.0 * (xy_err - 0.006), 0.0, PREGRASP_HEIGHT))
             dz = ee[2] - z_goal
             vz = -float(np.clip(3.0 * dz, 0.03, DESCEND_SPEED)) if dz > 0.002 else -5.0 * dz
             v_cmd = 6.0 * (tgt - ee) + self.v_est
             v_cmd[2] = vz + self.v_est[2]
-            if (np.linalg.norm((grasp - ee)[:2]) < 0.005 and abs(grasp[2] - ee[2]) < 0.005) or self.timer > 3.0:
+            if (xy_err < 0.007 and abs(grasp[2] - ee[2]) < 0.005) or self.timer > 4.0:
                 self.phase, self.timer = "close", 0.0
                 self.close_origin, self.close_v = ee.copy(), self.v_est.copy()
                 self.close_yaw = yaw
