@@ -87,10 +87,15 @@ class GraspEnv(gym.Env, EzPickle):
         return self._obs(frame), info
 
     def _settle(self) -> None:
-        """Let dropped objects come to rest before time 0 (the movers hold still)."""
-        steps = self.task.settle_steps() if hasattr(self.task, "settle_steps") else int(0.25 * self.cfg.sim.physics_hz)
-        for _ in range(steps):
-            self.sim.step()
+        """Let dropped objects come to rest before time 0 (the movers hold still): at most
+        ``task.settle_time`` seconds, stopping early once every object is slower than 1 cm/s."""
+        chunk = self.substeps
+        max_chunks = int(np.ceil(self.task.settle_time * self.cfg.sim.physics_hz / chunk))
+        for k in range(max_chunks):
+            for _ in range(chunk):
+                self.sim.step()
+            if k >= 3 and self.task.at_rest(0.01):
+                break
         self.sim.time = 0.0
 
     def step(self, action):

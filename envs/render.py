@@ -99,7 +99,7 @@ class RaycastRenderer:
         if key not in self._dirs:
             u, v = np.meshgrid(np.arange(width) + 0.5, np.arange(height) + 0.5)
             d = np.stack([(u - K[0, 2]) / K[0, 0], (v - K[1, 2]) / K[1, 1], np.ones_like(u)], -1)
-            self._dirs[key] = d.reshape(-1, 3)  # z = 1: Embree's t is the depth along the optical axis
+            self._dirs[key] = d.reshape(-1, 3).astype(np.float32)  # z = 1: Embree's t is the depth along z
         return self._dirs[key]
 
     def render(self, K: np.ndarray, T_world_cam: np.ndarray, width: int, height: int, near: float = 0.01,
@@ -126,21 +126,23 @@ class RaycastRenderer:
         remap = np.full(len(self._parts) + 1, -1, dtype=np.int32)
         remap[np.asarray(static0, dtype=int)] = np.asarray(static, dtype=int)
         z, seg = z0.copy(), remap[seg0]
-        nrm = np.zeros((n, 3))
+        if getattr(self, "_nrm", None) is None or len(self._nrm) != n:
+            self._nrm = np.empty((n, 3))  # only pixels a moving part claims this frame are read back
+        nrm = self._nrm
         jobs = []
         for i, p in enumerate(self._parts):
             if not p.static:
                 rays = self._rays(p, poses[i], T_world_cam, K, dirs, width, height, near)
                 if rays is not None:
                     jobs.append((i, rays[0], _pool().submit(self._run, p.scene, rays[1], rays[2])))
-        touched = []
+        touched = np.zeros(n, dtype=bool)
         for i, idx, fut in jobs:  # merged in part order: the image does not depend on thread timing
             sel = self._merge(i, idx, *fut.result(), poses[i], near, z, seg, nrm)
             if sel is not None:
-                touched.append(sel)
+                touched[sel] = True
         rgb = rgb0.copy()
-        if touched:
-            dyn = np.unique(np.concatenate(touched))
+        dyn = np.flatnonzero(touched)
+        if dyn.size:
             rgb[dyn] = self._shade(seg[dyn], nrm[dyn], np.ones(dyn.size, bool))
         far_px = ~(np.isfinite(z) & (z <= far))
         depth = np.where(far_px, 0.0, z).astype(np.float32).reshape(height, width)
@@ -182,7 +184,7 @@ class RaycastRenderer:
             if idx.size == 0:
                 return None
         T_part_cam = invert_transform(T_world_part) @ T_world_cam
-        d = (dirs[idx] @ T_part_cam[:3, :3].T).astype(np.float32)
+        d = dirs[idx] @ T_part_cam[:3, :3].T.astype(np.float32)
         o = np.broadcast_to(T_part_cam[:3, 3].astype(np.float32), d.shape).copy()
         return idx, o, d
 

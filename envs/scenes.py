@@ -90,7 +90,8 @@ class ClutterGraspEnv(GraspEnv):
     __doc__ = """Clear a cluttered workspace.
 
     **Description**: 6-12 objects are dropped at random poses into a 50 x 50 cm
-    workspace centred at (0.5, 0) m and settle for 0.75 s before time 0. Every close of
+    workspace centred at (0.5, 0) m and settle (until all move slower than 1 cm/s, at most
+    1 s) before time 0. Every close of
     the gripper starts an attempt; an object that meets the success rule is removed
     (a successful attempt); opening the gripper ends a failed one. Success: the
     workspace is clear. ``missed``: objects remain after ``clutter.max_attempts`` (15);

@@ -69,6 +69,7 @@ class Task:
     """Base of a scene's rules. Subclasses build the scene in :meth:`load_scene`."""
 
     scene = ""
+    settle_time = 0.25  # s of physics before time 0 (objects settle; movers hold still)
 
     def __init__(self, cfg: EnvConfig, sim: Sim, robot: Panda, renderer: RaycastRenderer) -> None:
         self.cfg, self.sim, self.robot, self.renderer = cfg, sim, robot, renderer
@@ -123,6 +124,10 @@ class Task:
 
     def load_scene(self, rng: np.random.Generator) -> None:
         raise NotImplementedError
+
+    def at_rest(self, speed: float) -> bool:
+        """Every object moves slower than ``speed`` (m/s)."""
+        return all(np.linalg.norm(self.sim.get_velocity(n)[0]) < speed for n in self.objects)
 
     # ------------------------------------------------------------------ stepping
     def before_substep(self, t: float, dt: float) -> None:

@@ -11,11 +11,11 @@ from .base import Task
 
 __all__ = ["ClutterTask"]
 
-SETTLE_TIME = 0.75  # s of physics after the drop (not counted in the episode)
 
 
 class ClutterTask(Task):
     scene = "clutter"
+    settle_time = 1.0  # s at most; objects usually rest sooner
 
     def load_scene(self, rng: np.random.Generator) -> None:
         c = self.cfg.scene
@@ -25,16 +25,13 @@ class ClutterTask(Task):
             x = c.centre[0] + rng.uniform(-half, half)
             y = c.centre[1] + rng.uniform(-half, half)
             quat = Rotation.random(random_state=rng).as_quat()
-            self.spawn(f"object_{i}", obj, [x, y, 0.06 + 0.07 * i], quat)
+            self.spawn(f"object_{i}", obj, [x, y, 0.06 + 0.04 * i], quat)
         self.num_objects = n
         self.attempts = 0
         self.successes = 0
         self.knocked = 0
         self._in_attempt = False
         self._was_closed = False
-
-    def settle_steps(self) -> int:
-        return int(round(SETTLE_TIME * self.cfg.sim.physics_hz))
 
     def update_scene(self, t: float, dt: float) -> None:
         c = self.cfg.scene
