@@ -61,6 +61,8 @@ class ExpertPolicy:
         self.close_v = np.zeros(3)
         self.close_yaw = 0.0
         self.lift_xy = np.zeros(2)
+        self.p_est = np.zeros(3)  # smoothed position of the target (m)
+        self.i_err = np.zeros(2)  # integral of the xy tracking error while descending (m s)
         self.width_hist: list[float] = []
         self.grasp_score = 0.0
 
@@ -86,6 +88,10 @@ class ExpertPolicy:
         q = Rotation.from_quat(o["quaternion"])
         grasp = p + np.array([0.0, 0.0, self.grasp_dz])
         yaw = q.as_euler("zyx")[0] + self.grasp_yaw_obj
+        if self.phase == "approach" and self.timer <= self.dt:
+            self.p_est = p.copy()
+        # smoothed pose of the target: averages out the giver's tremor, keeps up with a belt
+        self.p_est = 0.75 * (self.p_est + self.v_est * self.dt) + 0.25 * p
         if self.phase in ("approach", "descend"):
             # smoothed carrier velocity; frozen once the fingers may touch the object, so that the
             # tracking never feeds the object's own reaction to the fingers back into the arm
@@ -94,21 +100,29 @@ class ExpertPolicy:
         if self.phase == "approach":
             lead = min(1.5, np.linalg.norm(grasp[:2] - ee[:2]) / (0.6 * self.vmax) + 0.3)
             tgt = grasp + self.v_est * lead + np.array([0, 0, PREGRASP_HEIGHT])
-            if np.linalg.norm(tgt[:2] - ee[:2]) < 0.03 and abs(tgt[2] - ee[2]) < 0.05 and self._yaw_ok(R_ee, yaw):
+            slow = self.scene != "handover" or np.linalg.norm(self.v_est) < 0.12  # the reach is over
+            near = np.linalg.norm(tgt[:2] - ee[:2]) < 0.03 and abs(tgt[2] - ee[2]) < 0.05
+            if near and slow and self._yaw_ok(R_ee, yaw):
                 self.phase, self.timer = "descend", 0.0
+                self.i_err = np.zeros(2)
             return self._servo(ee, R_ee, tgt, yaw, self.v_est, close=False)
         if self.phase == "descend":
             # come down along the predicted path through a funnel: the farther off in xy, the higher
+            grasp = self.p_est + np.array([0.0, 0.0, self.grasp_dz])
             tgt = grasp + self.v_est * 0.1
             xy_err = float(np.linalg.norm((grasp - ee)[:2]))
             z_goal = tgt[2] + float(np.clip(6.0 * (xy_err - 0.006), 0.0, PREGRASP_HEIGHT))
             dz = ee[2] - z_goal
             vz = -float(np.clip(3.0 * dz, 0.03, DESCEND_SPEED)) if dz > 0.002 else -5.0 * dz
+            # the integral removes the lag behind a moving object that the arm's tracking leaves
+            self.i_err = np.clip(self.i_err + (grasp - ee)[:2] * self.dt, -0.004, 0.004)
             v_cmd = 6.0 * (tgt - ee) + self.v_est
+            v_cmd[:2] += 4.0 * self.i_err
             v_cmd[2] = vz + self.v_est[2]
-            if (xy_err < 0.007 and abs(grasp[2] - ee[2]) < 0.005) or self.timer > 4.0:
+            if (xy_err < 0.006 and abs(grasp[2] - ee[2]) < 0.003) or self.timer > 4.0:
                 self.phase, self.timer = "close", 0.0
-                self.close_origin, self.close_v = ee.copy(), self.v_est.copy()
+                self.close_origin, self.close_v = ee.copy(), self.v_est * np.array([1.0, 1.0, 0.0])
+                self.close_origin[2] = grasp[2]
                 self.close_yaw = yaw
                 self.width_hist = [width]
             return self._twist(R_ee, v_cmd, yaw, close=False)
@@ -170,7 +184,7 @@ class ExpertPolicy:
         return best
 
     def _surface(self, name: str) -> tuple[np.ndarray, np.ndarray]:
-        """Points and outward normals sampled on the object's convex hull (what the physics collides with)."""
+        """Points and outward normals sampled on the object's convex hull (cached per object)."""
         if name not in self._surfaces:
             hull = self._catalogue_object(name).mesh().convex_hull
             pts, faces = trimesh.sample.sample_surface_even(hull, 1500, seed=0)
@@ -235,7 +249,8 @@ class ExpertPolicy:
             return u.cfg.scene.belt_height
         if self.scene == "clutter":
             return 0.0
-        return o["position"][2] - 0.5 * float(o["extents"][2])  # keep the fingertips above the object's bottom
+        # held from the side: nothing below the object, the fingertips may pass its bottom
+        return o["position"][2] - 0.5 * float(o["extents"][2]) - FINGER_CLEARANCE + 0.008
 
     # ------------------------------------------------------------------ control
     def _yaw_ok(self, R_ee: Rotation, yaw: float) -> bool:
@@ -281,3 +296,4 @@ class ExpertPolicy:
             w *= self.wmax / nw
         a = np.concatenate([v / self.vmax, w / self.wmax, [1.0 if close else -1.0]])
         return np.clip(a, -1.0, 1.0).astype(np.float32)
+
