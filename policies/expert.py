@@ -9,9 +9,10 @@ Works with ``robot.control_mode="ee_twist"`` (the default).
 from __future__ import annotations
 
 import numpy as np
-import trimesh
 from scipy.spatial.transform import Rotation
 
+from dyngrasp.grippers import PANDA
+from dyngrasp.labels.antipodal import MeshCaster, antipodal_arrays
 from dyngrasp.objects import CatalogueObject, catalogue, get_object
 
 __all__ = ["ExpertPolicy"]
@@ -22,10 +23,9 @@ LIFT_HEIGHT = 0.16  # m above the pick point (success needs 0.10)
 LIFT_SPEED = 0.2  # m/s, top lifting speed
 LIFT_ACCEL = 0.8  # m/s^2, lifting speed ramp
 DESCEND_SPEED = 0.25  # m/s, top descending speed (slows to 3 cm/s at the grasp height)
-FINGER_CLEARANCE = 0.02  # m: grasp point above any support surface (fingertips reach ~1.1 cm lower)
-FINGERTIP_DROP = 0.011  # m: the fingertips reach this far below the grasp point
-PAD_HALF_WIDTH = 0.009  # m: half the finger pad's width (across the closing direction)
-PAD_HALF_HEIGHT = 0.01  # m: the pad reaches this far above the grasp point
+TIP_CLEARANCE = 0.01  # m: closing line above any support surface
+FINGERTIP_DROP = 0.006  # m: the closing line (near the fingertips) lies this far below the EE point
+OPEN_WIDTH = 0.08  # m: the Panda's full opening, with which the fingers come down
 
 
 class ExpertPolicy:
@@ -43,7 +43,7 @@ class ExpertPolicy:
         self._user_objects: dict[str, CatalogueObject] = {}
         if u.cfg.objects not in ("seen", "similar", "novel", "all"):
             self._user_objects = {o.name: o for o in catalogue(u.cfg.objects)}
-        self._surfaces: dict[str, tuple[np.ndarray, np.ndarray]] = {}
+        self._casters: dict[str, MeshCaster] = {}
         self.reset(None, {})
 
     # ------------------------------------------------------------------ API
@@ -51,7 +51,7 @@ class ExpertPolicy:
         self.phase = "approach"
         self.target: str | None = None
         self.grasp_yaw_obj = 0.0  # closing direction, in the object frame (rad)
-        self.grasp_dz = 0.0  # grasp point height relative to the object centre (m)
+        self.grasp_offset = np.zeros(3)  # EE target relative to the object centre, object frame (m)
         self.timer = 0.0
         self.pick_z = 0.0
         self.failures: dict[str, int] = {}
@@ -86,7 +86,7 @@ class ExpertPolicy:
         o = objects[self.target]
         p, v = np.asarray(o["position"]), np.asarray(o["linear_velocity"])
         q = Rotation.from_quat(o["quaternion"])
-        grasp = p + np.array([0.0, 0.0, self.grasp_dz])
+        grasp = p + q.apply(self.grasp_offset)
         yaw = q.as_euler("zyx")[0] + self.grasp_yaw_obj
         if self.phase == "approach" and self.timer <= self.dt:
             self.p_est = p.copy()
@@ -108,7 +108,7 @@ class ExpertPolicy:
             return self._servo(ee, R_ee, tgt, yaw, self.v_est, close=False)
         if self.phase == "descend":
             # come down along the predicted path through a funnel: the farther off in xy, the higher
-            grasp = self.p_est + np.array([0.0, 0.0, self.grasp_dz])
+            grasp = self.p_est + q.apply(self.grasp_offset)
             tgt = grasp + self.v_est * 0.1
             xy_err = float(np.linalg.norm((grasp - ee)[:2]))
             z_goal = tgt[2] + float(np.clip(6.0 * (xy_err - 0.006), 0.0, PREGRASP_HEIGHT))
@@ -183,64 +183,72 @@ class ExpertPolicy:
                 best, best_score = name, score
         return best
 
-    def _surface(self, name: str) -> tuple[np.ndarray, np.ndarray]:
-        """Points and outward normals sampled on the object's convex hull (cached per object)."""
-        if name not in self._surfaces:
-            hull = self._catalogue_object(name).mesh().convex_hull
-            pts, faces = trimesh.sample.sample_surface_even(hull, 1500, seed=0)
-            self._surfaces[name] = (np.asarray(pts), np.asarray(hull.face_normals[faces]))
-        return self._surfaces[name]
+    def _caster(self, name: str) -> MeshCaster:
+        """Ray caster on the object's mesh: the union of its convex pieces, which is the shape
+        PyBullet simulates (one convex hull per OBJ group)."""
+        if name not in self._casters:
+            self._casters[name] = MeshCaster(self._catalogue_object(name).mesh())
+        return self._casters[name]
 
     def _plan_grasp(self, o: dict, objects: dict) -> None:
-        """Pick the closing direction (object frame) and height of a top-down grasp.
+        """Pick a top-down grasp: closing direction, height and centre on the object.
 
-        Candidates (closing yaw, height) are scored on the convex hull under the finger pads:
-        flat, antipodal contact patches on both sides, a narrow opening, no neighbour in the way.
+        Candidates (closing yaw x fingertip height x sideways offset) are scored with the
+        same ray-cast force-closure model as the grasp labels (:mod:`dyngrasp.labels.antipodal`)
+        on the object's mesh; the fingers close symmetrically, so each candidate is re-centred
+        on its two contacts and scored again. Lower friction needed, a grasp line near the
+        object's centre, and no neighbour under the open fingers win.
         """
         R = Rotation.from_quat(o["quaternion"])
-        pts, normals = self._surface(o["object"])
-        pts, normals = R.apply(pts), R.apply(normals)  # world-aligned, centred at the object
-        zmax = pts[:, 2].max()
-        z_low = self._support_z(o) - o["position"][2] + FINGER_CLEARANCE
-        heights = sorted({float(np.clip(zmax - h, z_low, zmax - 0.004)) for h in (0.012, 0.02, 0.03, 0.04)})
-        others = [np.asarray(x["position"]) for n, x in objects.items() if n != o["name"]]
+        caster = self._caster(o["object"])
+        pts = R.apply(caster.mesh.vertices)  # world-aligned, centred at the object
+        zmax = float(pts[:, 2].max())
+        z_low = self._support_z(o) - o["position"][2] + TIP_CLEARANCE
+        tips = sorted({float(np.clip(zmax - h, z_low, zmax - 0.004)) for h in (0.008, 0.015, 0.025, 0.035, 0.045)})
         yaws = np.deg2rad(np.arange(0, 180, 7.5))
         if self.scene == "handover":  # fingers across world y, past the giver's palm on the +x side
             yaws = np.deg2rad(np.arange(72, 110, 4))
-        best, best_score = (float(yaws[0]), heights[-1]), -np.inf
-        for th in yaws:
-            d = np.array([np.cos(th), np.sin(th), 0.0])
-            side = np.array([-d[1], d[0], 0.0])
-            proj, perp = pts @ d, np.abs(pts @ side)
-            strip = perp < PAD_HALF_WIDTH
-            for dz in heights:
-                # everything the fingers sweep past on the way down must fit in the opening
-                swept = strip & (pts[:, 2] > dz - FINGERTIP_DROP)
-                if swept.sum() < 6:
-                    continue
-                w = proj[swept].max() - proj[swept].min()
-                if w > MAX_GRASP_WIDTH:
-                    continue
-                pad = swept & (pts[:, 2] < dz + PAD_HALF_HEIGHT)
-                hi, lo = proj[swept].max(), proj[swept].min()
-                a_side = pad & (proj > hi - 0.003)
-                b_side = pad & (proj < lo + 0.003)
-                if a_side.sum() < 2 or b_side.sum() < 2:
-                    continue
-                qa = float(np.mean(normals[a_side] @ d))
-                qb = float(np.mean(-(normals[b_side] @ d)))
-                area = min(a_side.sum(), b_side.sum()) / max(swept.sum(), 1)
-                score = min(qa, qb) + 0.5 * min(area, 0.3) - 2.0 * w + 0.5 * (zmax - dz)
-                if others:  # fingers must not land on a neighbour
-                    fingers = [o["position"] + d * (hi + 0.012), o["position"] + d * (lo - 0.012)]
-                    if any(np.linalg.norm((f - q)[:2]) < 0.035 for f in fingers for q in others):
-                        score -= 1.0
-                if score > best_score:
-                    best, best_score = (float(th), dz), score
-        world_yaw_obj = R.as_euler("zyx")[0]
-        self.grasp_yaw_obj = best[0] - world_yaw_obj
-        self.grasp_dz = best[1]
-        self.grasp_score = best_score
+        offsets = (0.0, -0.008, 0.008)
+        th, tz, so = np.meshgrid(yaws, tips, offsets, indexing="ij")
+        th, tz, so = th.ravel(), tz.ravel(), so.ravel()
+        n = th.size
+        y_w = np.stack([np.cos(th), np.sin(th), np.zeros(n)], 1)  # closing axis (world)
+        side = np.stack([-np.sin(th), np.cos(th), np.zeros(n)], 1)
+        x_w = np.tile([0.0, 0.0, -1.0], (n, 1))  # approach: straight down
+        c_w = side * so[:, None] + np.stack([np.zeros(n), np.zeros(n), tz], 1)
+        Rinv = R.inv()
+        c, x, y = Rinv.apply(c_w), Rinv.apply(x_w), Rinv.apply(y_w)
+        res = antipodal_arrays(caster, c, x, y, np.full(n, OPEN_WIDTH), PANDA, pad_gate=False)
+        # the fingers close symmetrically: centre each candidate on its contacts and check again
+        mid = res.contacts.mean(axis=1)
+        shift = np.einsum("ij,ij->i", mid - c, y)
+        shift = np.where(res.valid, shift, 0.0)
+        c2 = c + y * shift[:, None]
+        res2 = antipodal_arrays(caster, c2, x, y, np.full(n, OPEN_WIDTH), PANDA, pad_gate=False)
+        ok = (res2.mu > 0) & ~res2.collision & (res2.contact_width < MAX_GRASP_WIDTH) & (res2.contact_width > 0.008)
+        c2_w = R.apply(c2)
+        line_off = np.abs(np.einsum("ij,ij->i", c2_w, side))  # distance of the grasp line from the centre (m)
+        # a pinch on a rounded rim pivots and squeezes out: prefer faces that stay put 5 mm above and below
+        rim = np.zeros(n)
+        for dz in (-0.005, 0.005):
+            r = antipodal_arrays(caster, c2 + x * dz, x, y, np.full(n, OPEN_WIDTH), PANDA, pads=False)
+            rim += np.where(r.valid, np.abs(r.contact_width - res2.contact_width), 0.02)
+        cost = res2.mu + 8.0 * line_off + 1.5 * np.maximum(c2_w[:, 2], 0.0) + 10.0 * rim
+        others = [np.asarray(x_["position"]) for nm, x_ in objects.items() if nm != o["name"]]
+        if others:  # the open fingers must not come down on a neighbour
+            q = np.asarray(others) - np.asarray(o["position"])
+            for sgn in (1.0, -1.0):
+                f = c2_w + sgn * y_w * (OPEN_WIDTH / 2 + 0.006)
+                d = np.linalg.norm(f[:, None, :2] - q[None, :, :2], axis=2).min(axis=1)
+                cost += np.where(d < 0.035, 1.0, 0.0)
+        cost = np.where(ok, cost, np.inf)
+        if not np.isfinite(cost).any():  # nothing in force closure: take the narrowest valid opening
+            cost = np.where(res2.valid & ~res2.collision, res2.contact_width * 10.0 + 5.0, np.inf)
+        k = int(np.argmin(cost)) if np.isfinite(cost).any() else int(np.argmin(np.abs(so) + np.abs(tz)))
+        self.grasp_yaw_obj = float(th[k]) - R.as_euler("zyx")[0]
+        # EE target (the grasp-target link sits FINGERTIP_DROP above the closing line), object frame
+        self.grasp_offset = Rinv.apply(c2_w[k] + np.array([0.0, 0.0, FINGERTIP_DROP]))
+        self.grasp_score = float(-cost[k]) if np.isfinite(cost[k]) else -np.inf
         self.phase, self.timer = "approach", 0.0
 
     def _support_z(self, o: dict) -> float:
@@ -250,7 +258,7 @@ class ExpertPolicy:
         if self.scene == "clutter":
             return 0.0
         # held from the side: nothing below the object, the fingertips may pass its bottom
-        return o["position"][2] - 0.5 * float(o["extents"][2]) - FINGER_CLEARANCE + 0.008
+        return o["position"][2] - 0.5 * float(o["extents"][2]) - 0.03
 
     # ------------------------------------------------------------------ control
     def _yaw_ok(self, R_ee: Rotation, yaw: float) -> bool:
