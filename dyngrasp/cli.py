@@ -1,7 +1,10 @@
-"""``dyngrasp`` command line: ``bench`` (N episodes of one policy) and ``sweep`` (one config key).
+"""``dyngrasp`` command line: ``bench`` (N episodes of one policy), ``sweep`` (one config key) and
+``labels build`` (cache object-level grasp labels).
 
     dyngrasp bench --env ConveyorGrasp-v0 --policy expert --episodes 50 --seed 0 --out out/r.json
     dyngrasp sweep --env ConveyorGrasp-v0 --policy expert --param conveyor.speed --values 0.02,0.05,0.1
+    dyngrasp labels build --objects seen --limit 10 --workers 2
+    dyngrasp eval-ap --detector heuristic --split seen --scenes 30 --out out/ap.json
 
 User errors (unknown env or policy, bad ``--set``) print one line and exit with code 2.
 """
@@ -18,7 +21,7 @@ from typing import Any
 
 from .bench import BenchError, parse_overrides, parse_values, plot_sweep, run_episodes, run_sweep
 
-__all__ = ["main", "format_report", "format_sweep"]
+__all__ = ["main", "format_report", "format_sweep", "format_ap"]
 
 
 def _pct(x: float | None) -> str:
@@ -116,6 +119,22 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--values", required=True, help="comma-separated values (YAML each) or a YAML list")
     s.add_argument("--out", help="write all rows (JSON) here")
     s.add_argument("--plot", help="PNG path (default sweep_<param>.png)")
+    lb = sub.add_parser("labels", help="grasp label generation (object-level, cached)")
+    lsub = lb.add_subparsers(dest="labels_command", required=True)
+    lbb = lsub.add_parser("build", help="generate and cache object labels (resumes: skips cached objects)")
+    lbb.add_argument("--objects", default="seen", help="seen | similar | novel | all | folder PATH (default seen)")
+    lbb.add_argument("--gripper-width", type=float, default=None, help="max opening in m (default Panda 0.08)")
+    lbb.add_argument("--limit", type=_positive_int, default=None, help="only the first N objects")
+    lbb.add_argument("--cache-dir", default=None, help="labels folder (default $DYNGRASP_CACHE/labels or user cache)")
+    lbb.add_argument("--workers", type=_positive_int, default=2, help="worker processes (default 2)")
+    lbb.add_argument("--no-progress", action="store_true", help="no progress bar")
+    ap = sub.add_parser("eval-ap", help="GraspNet-style AP of a grasp detector on the cached RGB-D test scenes")
+    ap.add_argument("--detector", required=True, choices=["oracle", "random", "heuristic"], help="detector")
+    ap.add_argument("--split", default="seen", choices=["seen", "similar", "novel", "all"], help="test split")
+    ap.add_argument("--scenes", type=_positive_int, default=30, help="scenes per split (default 30, 4 views each)")
+    ap.add_argument("--seed", type=int, default=0, help="detector seed (random, heuristic)")
+    ap.add_argument("--out", help="write the result (JSON) here")
+    ap.add_argument("--no-progress", action="store_true", help="no progress bar")
     return parser
 
 
@@ -154,11 +173,69 @@ def _sweep(args: argparse.Namespace) -> int:
     return 0
 
 
+def _labels(args: argparse.Namespace) -> int:
+    from .labels.build import build_labels, gripper_with_width
+
+    if args.gripper_width is not None and not 0.0 < args.gripper_width <= 0.3:
+        raise BenchError(f"--gripper-width must be in (0, 0.3] m, got {args.gripper_width}")
+    try:
+        res = build_labels(args.objects, gripper_with_width(args.gripper_width), args.limit, args.cache_dir,
+                           args.workers, progress=not args.no_progress)
+    except (ValueError, KeyError, FileNotFoundError, NotADirectoryError) as e:
+        raise BenchError(str(e).strip("'\"")) from None
+    for name, err in res["errors"]:
+        print(f"failed  {name}: {err}")
+    rate = ("n/a (nothing built)" if res["built"] == 0 else
+            f"{res['s_per_object_wall']:.2f} s/object wall ({res['objects_per_s']:.3f} objects/s, "
+            f"{res['workers']} workers), {res['s_per_object_compute']:.2f} s/object compute per worker")
+    print(f"labels  {res['objects']} objects: {res['built']} built, {res['cached']} cached, "
+          f"{len(res['errors'])} failed in {res['wall_s']:.1f} s; {rate}")
+    return 1 if res["errors"] else 0
+
+
+def format_ap(res: dict[str, Any]) -> str:
+    """Table of an :func:`dyngrasp.evaluation.ap.eval_split` result (AP in percent), one row per split."""
+    head = f"{'detector':<10} {'split':<8} {'scenes':>6} {'images':>6} {'AP':>6} {'AP0.8':>6} {'AP0.4':>6}"
+    lines = [head, "-" * len(head)]
+    rows = list(res.get("per_split", [])) if res["split"] == "all" else []
+    for r in rows + [res]:
+        lines.append(f"{res['detector']:<10} {r['split']:<8} {r['scenes']:>6} {r['images']:>6} {r['AP']:>6.2f} "
+                     f"{r['AP0.8']:>6.2f} {r['AP0.4']:>6.2f}")
+    lines.append(f"wall time {res['wall_time_s']:.1f} s (detector {res['detect_time_s']:.1f} s)")
+    return "\n".join(lines)
+
+
+def _eval_ap(args: argparse.Namespace) -> int:
+    import time
+
+    from .bench import _stdout_to_stderr
+    from .evaluation.ap import eval_split, make_detector
+
+    t0 = time.perf_counter()
+    with _stdout_to_stderr():  # PyBullet's banner
+        det = make_detector(args.detector, seed=args.seed)
+        res = eval_split(det, args.split, scenes=args.scenes, progress=not args.no_progress)
+    res["detector"] = args.detector
+    if args.split == "all":
+        res["per_split"] = []
+        for sp in ("seen", "similar", "novel"):
+            rows = [r for r in res["per_scene"] if r["split"] == sp]
+            imgs = sum(r["images"] for r in rows)
+            mean = {k: sum(r[k] * r["images"] for r in rows) / max(imgs, 1) for k in ("AP", "AP0.8", "AP0.4")}
+            res["per_split"].append({"split": sp, "scenes": len(rows), "images": imgs, **mean})
+    res["wall_time_s"] = time.perf_counter() - t0
+    print(format_ap(res))
+    if args.out:
+        _write_json(args.out, res)
+        print(f"wrote {args.out}")
+    return 0
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of ``dyngrasp``; returns the exit code (2 for user errors)."""
     args = build_parser().parse_args(argv)
     try:
-        return {"bench": _bench, "sweep": _sweep}[args.command](args)
+        return {"bench": _bench, "sweep": _sweep, "labels": _labels, "eval-ap": _eval_ap}[args.command](args)
     except BenchError as e:
         print(f"dyngrasp: error: {e}", file=sys.stderr)
         return 2

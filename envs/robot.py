@@ -89,7 +89,9 @@ class Panda:
         self.sim.reset_joints(self.name, FINGER_JOINTS, [MAX_OPENING / 2] * 2)
         for link in FINGER_LINKS:
             self.sim.change_dynamics(self.name, link, lateralFriction=self.cfg.finger_friction,
-                                     spinningFriction=0.01, frictionAnchor=True)
+                                     spinningFriction=0.03, frictionAnchor=True)
+        # the fingers are coupled as on the real hand: they close symmetrically about the hand's centre
+        self.sim.create_gear_constraint("panda_fingers", self.name, FINGER_JOINTS[0], FINGER_JOINTS[1])
         self.sim.velocity_control(self.name, ARM_JOINTS, np.zeros(7), self.tau_max)
         self._gripper_closed = False
         self._apply_gripper()

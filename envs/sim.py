@@ -192,8 +192,9 @@ class Sim:
         if col < 0:
             raise ValueError(f"pybullet could not build a collision shape for object {obj.name!r} ({obj.path})")
         uid = c.createMultiBody(obj.mass, col, vis, list(position), list(quat))
+        # resting objects may sleep (they wake when anything awake touches them): halves clutter's cost
         c.changeDynamics(uid, -1, lateralFriction=obj.friction, spinningFriction=0.002, rollingFriction=0.0002,
-                         restitution=0.05)
+                         restitution=0.05, activationState=pb.ACTIVATION_STATE_ENABLE_SLEEPING)
         return self._register(name, uid)
 
     def remove_body(self, name: str) -> None:
@@ -286,6 +287,15 @@ class Sim:
             cid = c.createConstraint(self.body_id(parent), -1, self.body_id(child), -1, pb.JOINT_FIXED, [0, 0, 0],
                                      list(parent_position), list(child_position), list(parent_quat), list(child_quat))
         c.changeConstraint(cid, maxForce=max_force)
+        self._constraints[key] = cid
+        return cid
+
+    def create_gear_constraint(self, key: str, body: str, link_a: int, link_b: int, ratio: float = -1.0,
+                               max_force: float = 100.0) -> int:
+        """Couple two joints of ``body`` (q_a = -ratio * q_b): the Panda's mechanically coupled fingers."""
+        uid = self.body_id(body)
+        cid = self.client.createConstraint(uid, link_a, uid, link_b, pb.JOINT_GEAR, [1, 0, 0], [0, 0, 0], [0, 0, 0])
+        self.client.changeConstraint(cid, gearRatio=ratio, erp=0.2, maxForce=max_force)
         self._constraints[key] = cid
         return cid
 

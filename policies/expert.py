@@ -65,6 +65,7 @@ class ExpertPolicy:
         self.i_err = np.zeros(2)  # integral of the xy tracking error while descending (m s)
         self.width_hist: list[float] = []
         self.grasp_score = 0.0
+        self.near_time = 0.0
 
     def act(self, obs: dict, info: dict) -> np.ndarray:
         robot = obs["robot"]
@@ -76,6 +77,7 @@ class ExpertPolicy:
 
         if self.target is not None and self.target not in objects:  # removed (clutter success) or gone
             self._start_over()
+            self.failures.clear()  # the scene changed: objects that failed before may be free now
         if self.target is None:
             self.target = self._choose(objects, ee)
             if self.target is None:
@@ -87,6 +89,7 @@ class ExpertPolicy:
         p, v = np.asarray(o["position"]), np.asarray(o["linear_velocity"])
         q = Rotation.from_quat(o["quaternion"])
         grasp = p + q.apply(self.grasp_offset)
+        grasp[2] = max(grasp[2], self._floor(o))  # never below the support, whatever the object did
         yaw = q.as_euler("zyx")[0] + self.grasp_yaw_obj
         if self.phase == "approach" and self.timer <= self.dt:
             self.p_est = p.copy()
@@ -100,8 +103,12 @@ class ExpertPolicy:
         if self.phase == "approach":
             lead = min(1.5, np.linalg.norm(grasp[:2] - ee[:2]) / (0.6 * self.vmax) + 0.3)
             tgt = grasp + self.v_est * lead + np.array([0, 0, PREGRASP_HEIGHT])
+            tgt[2] = max(tgt[2], grasp[2] + 0.5 * PREGRASP_HEIGHT)  # a falling object must not pull the hand down
             slow = self.scene != "handover" or np.linalg.norm(self.v_est) < 0.12  # the reach is over
             near = np.linalg.norm(tgt[:2] - ee[:2]) < 0.03 and abs(tgt[2] - ee[2]) < 0.05
+            self.near_time = self.near_time + self.dt if near else 0.0
+            if self.near_time > 2.0:  # in place but the wrist cannot turn to this yaw: try another grasp
+                return self._fail()
             if near and slow and self._yaw_ok(R_ee, yaw):
                 self.phase, self.timer = "descend", 0.0
                 self.i_err = np.zeros(2)
@@ -109,6 +116,7 @@ class ExpertPolicy:
         if self.phase == "descend":
             # come down along the predicted path through a funnel: the farther off in xy, the higher
             grasp = self.p_est + q.apply(self.grasp_offset)
+            grasp[2] = max(grasp[2], self._floor(o))
             tgt = grasp + self.v_est * 0.1
             xy_err = float(np.linalg.norm((grasp - ee)[:2]))
             z_goal = tgt[2] + float(np.clip(6.0 * (xy_err - 0.006), 0.0, PREGRASP_HEIGHT))
@@ -150,7 +158,7 @@ class ExpertPolicy:
 
     # ------------------------------------------------------------------ planning
     def _start_over(self) -> None:
-        self.target, self.phase, self.timer = None, "approach", 0.0
+        self.target, self.phase, self.timer, self.near_time = None, "approach", 0.0, 0.0
 
     def _fail(self) -> np.ndarray:
         if self.target is not None:
@@ -170,6 +178,8 @@ class ExpertPolicy:
             if self.failures.get(name, 0) >= 2:
                 continue
             p = np.asarray(o["position"])
+            if self.scene != "handover" and np.linalg.norm(o["linear_velocity"]) > 0.4:
+                continue  # falling or tumbling: wait until it rests
             if self.scene == "conveyor":
                 if p[1] > 0.25 or p[2] < 0.03:  # too far downstream to catch, or fell off
                     continue
@@ -250,6 +260,12 @@ class ExpertPolicy:
         self.grasp_offset = Rinv.apply(c2_w[k] + np.array([0.0, 0.0, FINGERTIP_DROP]))
         self.grasp_score = float(-cost[k]) if np.isfinite(cost[k]) else -np.inf
         self.phase, self.timer = "approach", 0.0
+
+    def _floor(self, o: dict) -> float:
+        """Lowest EE target height (world, m): the fingertips stay above the support."""
+        if self.scene == "handover":
+            return -np.inf
+        return self._support_z(o) + TIP_CLEARANCE + FINGERTIP_DROP
 
     def _support_z(self, o: dict) -> float:
         u = self.env

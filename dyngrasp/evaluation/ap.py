@@ -1,0 +1,355 @@
+"""GraspNet-1Billion AP, reimplemented for the offline test scenes (``envs.datasets``).
+
+The protocol of graspnetAPI's ``eval_scene`` / ``eval_grasp`` (``reference/grasp-eval.md`` §1.2),
+per image, on camera-frame grasps:
+
+1. clip widths to [0, 0.10] m; 2. grasp NMS (3 cm and 30 degrees, no symmetry);
+3. assign each grasp to the object owning the nearest model point (mesh surface samples,
+   voxel-downsampled at 8 mm, posed into the camera frame);
+4. keep the top 10 per object, then every kept grasp scoring at least the 50th best score;
+5. point-box collision / empty test of the evaluation gripper (height 0.02, finger width
+   0.01, palm 0.02 behind ``t``) against all model points plus a 1 x 1 x 0.05 m table slab
+   below the table plane, cropped to the object's box +- 5 cm; fewer than 10 points in the
+   closing region = empty; collision or empty scores -1;
+6. force closure by :func:`dyngrasp.labels.antipodal.antipodal_scores` in the object frame
+   (closing line through the fingertips ``t + depth x``, opening = the grasp's width):
+   the smallest passing mu of {0.2, ..., 1.2}, else -1;
+7. sort by confidence; P@k(mu) = #{top-k with 0 < score <= mu} / k for k = 1..50 (missing
+   grasps count as failures).
+
+AP = mean over mu, k, images and scenes; AP0.8 / AP0.4 restrict to one mu column. Reported in
+percent. Numbers are comparable between methods under this implementation only, never with
+published GraspNet-1Billion results (different objects, mesh normals instead of SDF gradients).
+
+Simulator-free: the test scenes are loaded lazily from :mod:`envs.datasets` in :func:`eval_split`.
+"""
+
+from __future__ import annotations
+
+import functools
+import sys
+import time
+import zlib
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import trimesh
+from scipy.spatial import cKDTree
+
+from ..geometry import RGBDFrame, invert_transform, transform_points
+from ..grasps import GraspSet
+from ..grippers import GRASPNET_EVAL
+
+__all__ = [
+    "MU_LIST", "TOP_K", "eval_image", "eval_scene", "eval_split", "precision_at_k", "gripper_box_test",
+    "model_points", "table_points", "summarize_accuracy", "make_detector", "DETECTORS",
+]
+
+MU_LIST = (0.2, 0.4, 0.6, 0.8, 1.0, 1.2)  # friction coefficients, columns of the accuracy array
+TOP_K = 50  # P@k for k = 1..TOP_K; at most ~TOP_K grasps per image are evaluated
+TOP_K_PER_OBJECT = 10
+MAX_WIDTH = 0.10  # m, widths are clipped to [0, MAX_WIDTH]
+NMS_TRANSLATION = 0.03  # m
+NMS_ROTATION = np.deg2rad(30.0)  # rad
+VOXEL = 0.008  # m, model point voxel size
+EMPTY_THRESH = 10  # points in the closing region
+OUTLIER = 0.05  # m, scene crop margin around each object's box
+GRIPPER_HEIGHT = 0.02  # m (evaluation gripper, hard-coded in graspnetAPI)
+FINGER_WIDTH = 0.01  # m
+DEPTH_BASE = 0.02  # m, palm plate starts this far behind t
+TABLE_SIZE = (1.0, 1.0, 0.05)  # m, slab below the table plane
+TABLE_GRID = 0.008  # m
+DETECTORS = ("oracle", "random", "heuristic")
+
+
+# ---------------------------------------------------------------------- scene geometry
+def voxel_downsample(points: np.ndarray, voxel: float = VOXEL) -> np.ndarray:
+    """Centroids of the points in each occupied voxel (like Open3D's ``voxel_down_sample``), in voxel order."""
+    points = np.asarray(points, dtype=float).reshape(-1, 3)
+    if len(points) == 0:
+        return points
+    origin = points.min(axis=0) - voxel / 2.0
+    keys = np.floor((points - origin) / voxel).astype(np.int64)
+    span = keys.max(axis=0) + 1
+    flat = (keys[:, 0] * span[1] + keys[:, 1]) * span[2] + keys[:, 2]
+    _, inv, counts = np.unique(flat, return_inverse=True, return_counts=True)
+    inv = inv.reshape(-1)
+    sums = np.zeros((len(counts), 3))
+    np.add.at(sums, inv, points)
+    return sums / counts[:, None]
+
+
+def _mesh_model_points(mesh: trimesh.Trimesh, seed: int, voxel: float = VOXEL) -> np.ndarray:
+    area = float(mesh.area)
+    count = int(np.clip(area / (0.0015 ** 2), 2000, 200_000))  # dense: ~1.5 mm spacing before voxelisation
+    pts, _ = trimesh.sample.sample_surface(mesh, count, seed=seed)
+    return voxel_downsample(np.asarray(pts, dtype=float), voxel)
+
+
+@functools.lru_cache(maxsize=512)
+def model_points(catalogue_name: str) -> np.ndarray:
+    """Model points (P, 3) of a catalogue object in its body frame (m): surface samples at 8 mm voxels."""
+    from ..objects import get_object
+
+    mesh = get_object(catalogue_name).mesh()
+    pts = _mesh_model_points(mesh, zlib.crc32(catalogue_name.encode()))
+    pts.flags.writeable = False
+    return pts
+
+
+@functools.lru_cache(maxsize=512)
+def _catalogue_caster(catalogue_name: str):
+    from ..labels.antipodal import MeshCaster
+    from ..objects import get_object
+
+    return MeshCaster(get_object(catalogue_name).mesh())
+
+
+def table_points() -> np.ndarray:
+    """The table slab (Q, 3) in the table frame (z up, top plane at z = 0): graspnetAPI's
+    ``create_table_points(1, 1, 0.05, dx=-0.5, dy=-0.5, dz=-0.05, grid=0.008)``."""
+    lx, ly, lz = TABLE_SIZE
+    xs = np.linspace(0.0, lx, int(lx / TABLE_GRID)) - lx / 2
+    ys = np.linspace(0.0, ly, int(ly / TABLE_GRID)) - ly / 2
+    zs = np.linspace(0.0, lz, int(lz / TABLE_GRID)) - lz
+    g = np.stack(np.meshgrid(xs, ys, zs, indexing="ij"), axis=-1)
+    return g.reshape(-1, 3)
+
+
+@dataclass
+class _Model:
+    points: np.ndarray  # (P, 3) object frame
+    caster: Any  # MeshCaster
+
+
+def _scene_models(scene: dict[str, Any]) -> list[_Model]:
+    """Object models of a scene: from ``scene["meshes"]`` (list of trimesh, body frames) when given
+    (tests, custom scenes), else from the catalogue names."""
+    if scene.get("meshes") is not None:
+        from ..labels.antipodal import MeshCaster
+
+        return [_Model(_mesh_model_points(m, i), MeshCaster(m)) for i, m in enumerate(scene["meshes"])]
+    return [_Model(model_points(str(n)), _catalogue_caster(str(n))) for n in scene["object_catalogue"]]
+
+
+# ---------------------------------------------------------------------- gripper test
+def gripper_box_test(points: np.ndarray, translations: np.ndarray, rotations: np.ndarray, widths: np.ndarray,
+                     depths: np.ndarray, height: float = GRIPPER_HEIGHT, finger_width: float = FINGER_WIDTH,
+                     depth_base: float = DEPTH_BASE, chunk: int = 4_000_000) -> tuple[np.ndarray, np.ndarray]:
+    """graspnetAPI's point-box gripper test of N grasps against points (P, 3), same frame (m).
+
+    In each gripper frame: fingers x in (-depth_base, depth), |y| in (w/2, w/2 + finger_width),
+    |z| < height/2; palm x in (-depth_base - finger_width, -depth_base), |y| < w/2 + finger_width.
+    Returns ``collision`` (N,) bool (a point inside a finger or the palm) and ``inner`` (N,) int,
+    the number of points in the closing region (x in (-depth_base, depth), |y| <= w/2, |z| < height/2).
+    """
+    points = np.asarray(points, dtype=float).reshape(-1, 3)
+    n = len(translations)
+    collision = np.zeros(n, dtype=bool)
+    inner = np.zeros(n, dtype=np.int64)
+    if n == 0 or len(points) == 0:
+        return collision, inner
+    step = max(1, chunk // max(len(points), 1))
+    for s in range(0, n, step):
+        t, R = translations[s:s + step], rotations[s:s + step]
+        w = widths[s:s + step, None] / 2.0
+        d = depths[s:s + step, None]
+        local = np.einsum("npk,nkj->npj", points[None] - t[:, None], R)  # (points - t) @ R: gripper frame
+        x, y, z = local[..., 0], local[..., 1], local[..., 2]
+        in_z = np.abs(z) < height / 2.0
+        in_x = (x > -depth_base) & (x < d)
+        left = (y > -(w + finger_width)) & (y < -w)
+        right = (y < w + finger_width) & (y > w)
+        palm = (x > -(depth_base + finger_width)) & (x < -depth_base) & (y > -(w + finger_width)) & \
+            (y < w + finger_width)
+        hit = in_z & ((in_x & (left | right)) | palm)
+        collision[s:s + step] = hit.any(axis=1)
+        inner[s:s + step] = (in_z & in_x & (y >= -w) & (y <= w)).sum(axis=1)
+    return collision, inner
+
+
+# ---------------------------------------------------------------------- precision
+def precision_at_k(scores: np.ndarray, mus: Sequence[float] = MU_LIST, top_k: int = TOP_K) -> np.ndarray:
+    """(top_k, len(mus)) P@k: ``scores`` (sorted by confidence, descending) are the grasps' smallest
+    force-closure mu (-1 = failure); the denominator is k even when fewer grasps exist."""
+    scores = np.asarray(scores, dtype=float)[:top_k]
+    mus = np.asarray(mus, dtype=float)
+    good = (scores[:, None] > 0) & (scores[:, None] <= mus[None] + 1e-9)  # (n, M)
+    cum = np.zeros((top_k, len(mus)))
+    if len(scores):
+        c = np.cumsum(good, axis=0)
+        cum[:len(scores)] = c
+        cum[len(scores):] = c[-1]
+    return cum / np.arange(1, top_k + 1)[:, None]
+
+
+# ---------------------------------------------------------------------- per image
+def eval_image(grasps: GraspSet, scene: dict[str, Any], view: int, *, pads: bool = False,
+               return_details: bool = False):
+    """Accuracy array (50, 6) (k = 1..50 by mu in ``MU_LIST``, fractions) of camera-frame ``grasps``
+    on image ``view`` of ``scene`` (a dict from :func:`envs.datasets.build_test_scene`).
+
+    ``pads=True`` also checks the finger pads and palm against the mesh in the force-closure step
+    (stricter than graspnetAPI's central-line contact model). With ``return_details`` also returns
+    a dict with the evaluated grasps (``grasps``, camera frame, by descending confidence), their
+    ``object`` index, ``collision``, ``empty`` and ``mu`` (-1 = failure).
+    """
+    acc = np.zeros((TOP_K, len(MU_LIST)))
+    details: dict[str, Any] = {"grasps": GraspSet.empty("camera"), "object": np.zeros(0, int),
+                               "collision": np.zeros(0, bool), "empty": np.zeros(0, bool), "mu": np.zeros(0)}
+    models = _scene_models(scene) if len(grasps) else []
+    if len(grasps) == 0 or not models:
+        return (acc, details) if return_details else acc
+    if grasps.frame != "camera":
+        raise ValueError(f"eval_image needs camera-frame grasps, got frame={grasps.frame!r}")
+    # 1-2. width clip and NMS
+    g = GraspSet(grasps.translations, grasps.rotations, np.clip(grasps.widths, 0.0, MAX_WIDTH), grasps.depths,
+                 grasps.scores, grasps.object_ids, "camera", grasps.heights)
+    g = g.nms(NMS_TRANSLATION, NMS_ROTATION)
+    # 3. nearest model point
+    T_cam_world = invert_transform(scene["T_world_cam"][view])
+    T_cam_obj = [T_cam_world @ T for T in scene["T_world_obj"]]
+    pts = [transform_points(T, m.points) for T, m in zip(T_cam_obj, models)]
+    owner = np.concatenate([np.full(len(p), i) for i, p in enumerate(pts)])
+    _, nearest = cKDTree(np.concatenate(pts)).query(g.translations)
+    obj_of = owner[nearest]
+    # 4. top 10 per object, then the 50th best score
+    per_obj = []
+    for i in range(len(models)):
+        idx = np.nonzero(obj_of == i)[0]
+        per_obj.append(idx[np.argsort(-g.scores[idx], kind="stable")][:TOP_K_PER_OBJECT])
+    cand = np.concatenate(per_obj)
+    ranked = np.sort(g.scores[cand])[::-1]
+    min_score = ranked[min(TOP_K, len(ranked)) - 1]
+    per_obj = [idx[g.scores[idx] >= min_score] for idx in per_obj]
+    # 5-6. collision/empty on the scene points, force closure on the object mesh
+    T_cam_table = T_cam_world @ np.asarray(scene.get("T_world_table", np.eye(4)))
+    scene_pts = np.concatenate(pts + [transform_points(T_cam_table, table_points())])
+    from ..labels.antipodal import antipodal_scores
+
+    sel, mu, col_all, emp_all = [], [], [], []
+    for i, idx in enumerate(per_obj):
+        if len(idx) == 0:
+            continue
+        lo, hi = pts[i].min(axis=0) - OUTLIER, pts[i].max(axis=0) + OUTLIER
+        crop = scene_pts[((scene_pts > lo) & (scene_pts < hi)).all(axis=1)]
+        gi = g[idx]
+        col, inner = gripper_box_test(crop, gi.translations, gi.rotations, gi.widths, gi.depths)
+        empty = inner < EMPTY_THRESH
+        score = np.full(len(idx), -1.0)
+        ok = ~(col | empty)
+        if ok.any():
+            g_obj = gi[np.nonzero(ok)[0]].transformed(invert_transform(T_cam_obj[i]), "object")
+            score[ok] = antipodal_scores(models[i].caster, g_obj, GRASPNET_EVAL, MU_LIST, pads=pads).mu
+        sel.append(idx)
+        mu.append(score)
+        col_all.append(col)
+        emp_all.append(empty)
+    sel_a, mu_a = np.concatenate(sel), np.concatenate(mu)
+    # 7. scene-level ranking and P@k
+    order = np.argsort(-g.scores[sel_a], kind="stable")
+    acc = precision_at_k(mu_a[order])
+    if return_details:
+        details = {"grasps": g[sel_a[order]], "object": obj_of[sel_a[order]],
+                   "collision": np.concatenate(col_all)[order], "empty": np.concatenate(emp_all)[order],
+                   "mu": mu_a[order]}
+        return acc, details
+    return acc
+
+
+def summarize_accuracy(acc: np.ndarray) -> dict[str, float]:
+    """AP, AP0.8, AP0.4 (percent) and AP per mu of accuracy arrays (..., 50, 6)."""
+    acc = np.asarray(acc, dtype=float).reshape(-1, TOP_K, len(MU_LIST))
+    if len(acc) == 0:
+        return {"AP": 0.0, "AP0.8": 0.0, "AP0.4": 0.0, "AP_mu": {str(m): 0.0 for m in MU_LIST}}
+    col = 100.0 * acc.mean(axis=(0, 1))
+    return {"AP": float(100.0 * acc.mean()), "AP0.8": float(col[MU_LIST.index(0.8)]),
+            "AP0.4": float(col[MU_LIST.index(0.4)]), "AP_mu": {str(m): float(c) for m, c in zip(MU_LIST, col)}}
+
+
+# ---------------------------------------------------------------------- scenes and splits
+def scene_frame(scene: dict[str, Any], view: int) -> RGBDFrame:
+    """The RGB-D frame of image ``view`` of a test scene."""
+    return RGBDFrame(scene["rgb"][view], scene["depth"][view], scene["K"][view], scene["T_world_cam"][view])
+
+
+def eval_scene(detector: Any, scene: dict[str, Any], views: Sequence[int] | None = None,
+               pads: bool = False) -> tuple[np.ndarray, float]:
+    """Accuracy arrays (V, 50, 6) of ``detector`` on the views of one scene and the seconds spent in ``detect``.
+
+    A detector with ``set_scene`` (the oracle) is given the scene's ground-truth object poses
+    ``{object index: (catalogue name, T_world_obj 4x4)}`` before each view."""
+    views = range(len(scene["T_world_cam"])) if views is None else views
+    out, t_det = [], 0.0
+    for v in views:
+        if hasattr(detector, "set_scene"):
+            detector.set_scene({i: (str(n), np.asarray(T)) for i, (n, T) in
+                                enumerate(zip(scene["object_catalogue"], scene["T_world_obj"]))})
+        t0 = time.perf_counter()
+        grasps = detector.detect(scene_frame(scene, v))
+        t_det += time.perf_counter() - t0
+        if grasps.frame != "camera":
+            raise ValueError(f"{type(detector).__name__}.detect returned frame={grasps.frame!r}; expected 'camera'")
+        out.append(eval_image(grasps, scene, v, pads=pads))
+    return np.stack(out) if out else np.zeros((0, TOP_K, len(MU_LIST))), t_det
+
+
+def make_detector(name: str, seed: int = 0) -> Any:
+    """A detector by name: ``oracle``, ``random`` or ``heuristic`` (imported lazily)."""
+    if name == "oracle":
+        from ..detection.oracle import OracleDetector
+
+        return OracleDetector()
+    if name == "random":
+        from ..detection.random_detector import RandomDetector
+
+        return RandomDetector(seed=seed)
+    if name == "heuristic":
+        from ..detection.heuristic import HeuristicDetector
+
+        return HeuristicDetector(seed=seed)
+    raise ValueError(f"unknown detector {name!r}; expected one of {', '.join(DETECTORS)}")
+
+
+def eval_split(detector: Any, split: str, scenes: int = 30, *, views: int = 4, root: str | None = None,
+               width: int = 640, height: int = 360, pads: bool = False, progress: bool = True) -> dict[str, Any]:
+    """GraspNet-style AP of ``detector`` (an object with ``detect`` or a name, see :func:`make_detector`)
+    on the first ``scenes`` test scenes of ``split`` (``seen``/``similar``/``novel``, or ``all`` = the
+    three together). Scenes are built and cached on demand (:class:`envs.datasets.TestSet`).
+
+    Returns ``detector``, ``split``, ``scenes``, ``images``, ``AP``, ``AP0.8``, ``AP0.4`` (percent),
+    ``AP_mu`` (percent per mu), ``per_scene`` (split, index, seed, images, AP, AP0.8, AP0.4,
+    ``detect_s``), ``wall_time_s`` and ``detect_time_s``."""
+    from tqdm import tqdm
+
+    from envs.datasets import TEST_SPLITS, TestSet
+
+    if split != "all" and split not in TEST_SPLITS:
+        raise ValueError(f"unknown split {split!r}; expected one of {', '.join(TEST_SPLITS)}, all")
+    name = detector if isinstance(detector, str) else getattr(detector, "name", type(detector).__name__)
+    det = make_detector(detector) if isinstance(detector, str) else detector
+    splits = TEST_SPLITS if split == "all" else (split,)
+    jobs = [(s, i) for s in splits for i in range(scenes)]
+    sets = {s: TestSet(s, root=root, scenes=scenes, views=views, width=width, height=height) for s in splits}
+    t0 = time.perf_counter()
+    accs, per_scene, t_det = [], [], 0.0
+    bar = tqdm(jobs, desc=f"AP {name} {split}", unit="scene", disable=not progress, file=sys.stderr,
+               dynamic_ncols=True)
+    for s, i in bar:
+        scene = sets[s][i]
+        acc, td = eval_scene(det, scene, pads=pads)
+        t_det += td
+        accs.append(acc)
+        summ = summarize_accuracy(acc)
+        per_scene.append({"split": s, "index": i, "seed": int(scene["seed"]), "images": len(acc),
+                          "AP": summ["AP"], "AP0.8": summ["AP0.8"], "AP0.4": summ["AP0.4"], "detect_s": td})
+        bar.set_postfix(AP=f"{summarize_accuracy(np.concatenate(accs))['AP']:.1f}")
+    allacc = np.concatenate(accs) if accs else np.zeros((0, TOP_K, len(MU_LIST)))
+    summ = summarize_accuracy(allacc)
+    return {"detector": name, "split": split, "scenes": len(jobs), "images": int(len(allacc)),
+            "AP": summ["AP"], "AP0.8": summ["AP0.8"], "AP0.4": summ["AP0.4"], "AP_mu": summ["AP_mu"],
+            "views": views, "resolution": [width, height], "pads": pads,
+            "testset": {s: sets[s].fingerprint for s in splits}, "per_scene": per_scene,
+            "wall_time_s": time.perf_counter() - t0, "detect_time_s": t_det}
