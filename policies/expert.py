@@ -26,6 +26,7 @@ DESCEND_SPEED = 0.25  # m/s, top descending speed (slows to 3 cm/s at the grasp 
 TIP_CLEARANCE = 0.01  # m: closing line above any support surface
 FINGERTIP_DROP = 0.006  # m: the closing line (near the fingertips) lies this far below the EE point
 OPEN_WIDTH = 0.08  # m: the Panda's full opening, with which the fingers come down
+WRIST_LIMIT = 2.75  # rad: keep joint 7 this far inside its +-2.97 rad range
 
 
 class ExpertPolicy:
@@ -55,6 +56,7 @@ class ExpertPolicy:
         self.timer = 0.0
         self.pick_z = 0.0
         self.failures: dict[str, int] = {}
+        self.fail_reasons: dict[str, int] = {}
         self.home_z = 0.45
         self.v_est = np.zeros(3)  # smoothed velocity of the target's carrier (m/s)
         self.close_origin = np.zeros(3)
@@ -66,12 +68,14 @@ class ExpertPolicy:
         self.width_hist: list[float] = []
         self.grasp_score = 0.0
         self.near_time = 0.0
+        self.q7 = 0.0
 
     def act(self, obs: dict, info: dict) -> np.ndarray:
         robot = obs["robot"]
         ee = robot[14:17].astype(float)
         R_ee = Rotation.from_quat(robot[17:21])
         width = float(robot[21])
+        self.q7 = float(robot[6])
         objects = {o["name"]: o for o in info.get("objects", [])}
         self.timer += self.dt
 
@@ -108,7 +112,7 @@ class ExpertPolicy:
             near = np.linalg.norm(tgt[:2] - ee[:2]) < 0.03 and abs(tgt[2] - ee[2]) < 0.05
             self.near_time = self.near_time + self.dt if near else 0.0
             if self.near_time > 2.0:  # in place but the wrist cannot turn to this yaw: try another grasp
-                return self._fail()
+                return self._fail("unreachable_yaw")
             if near and slow and self._yaw_ok(R_ee, yaw):
                 self.phase, self.timer = "descend", 0.0
                 self.i_err = np.zeros(2)
@@ -141,13 +145,13 @@ class ExpertPolicy:
             settled = len(self.width_hist) > 4 and abs(self.width_hist[-1] - self.width_hist[-4]) < 0.0006
             if (self.timer > 0.3 and settled) or self.timer > 1.0:
                 if width < 0.004:  # closed on nothing
-                    return self._fail()
+                    return self._fail("closed_empty")
                 self.phase, self.timer, self.pick_z = "lift", 0.0, ee[2]
                 self.lift_xy = ee[:2].copy()
             return self._servo(ee, R_ee, tgt, self.close_yaw, self.close_v, close=True)
         # lift and hold: straight up with a gentle speed ramp, stop, keep the gripper closed
         if width < 0.004 or (self.timer > 5.0 and self.scene == "clutter"):
-            return self._fail()
+            return self._fail("slipped" if width < 0.004 else "no_success")
         vz_max = min(LIFT_SPEED, LIFT_ACCEL * self.timer + 0.02)
         carry = self.close_v * max(0.0, 1.0 - self.timer / 0.3)  # fade the carrier motion out
         self.lift_xy = self.lift_xy + carry[:2] * self.dt
@@ -160,7 +164,9 @@ class ExpertPolicy:
     def _start_over(self) -> None:
         self.target, self.phase, self.timer, self.near_time = None, "approach", 0.0, 0.0
 
-    def _fail(self) -> np.ndarray:
+    def _fail(self, reason: str) -> np.ndarray:
+        """Give up on this grasp (counted per object and per reason in ``fail_reasons``), open and back off."""
+        self.fail_reasons[reason] = self.fail_reasons.get(reason, 0) + 1
         if self.target is not None:
             self.failures[self.target] = self.failures.get(self.target, 0) + 1
         self._start_over()
@@ -281,18 +287,20 @@ class ExpertPolicy:
         err = self._rot_error(R_ee, yaw)
         return np.linalg.norm(err) < 0.15
 
-    @staticmethod
-    def _target_rotation(yaw: float, R_ee: Rotation) -> Rotation:
-        # EE z axis points down; y (closing) along the yaw direction; pick yaw or yaw+pi, whichever is nearer
+    def _target_rotation(self, yaw: float, R_ee: Rotation) -> Rotation:
+        """EE z axis down, y (closing) along ``yaw``: of yaw and yaw + pi (the same grasp), the nearer one
+        that keeps the wrist joint (whose axis is the EE z, here world -z) inside its range."""
         best = None
         for y in (yaw, yaw + np.pi):
             zax = np.array([0.0, 0.0, -1.0])
             yax = np.array([np.cos(y), np.sin(y), 0.0])
             xax = np.cross(yax, zax)
             Rt = Rotation.from_matrix(np.stack([xax, yax, zax], axis=1))
-            err = np.linalg.norm((Rt * R_ee.inv()).as_rotvec())
-            if best is None or err < best[0]:
-                best = (err, Rt)
+            rv = (Rt * R_ee.inv()).as_rotvec()
+            q7_after = self.q7 - rv[2]  # turning the hand by +d about world z turns joint 7 by -d
+            cost = np.linalg.norm(rv) + (10.0 if abs(q7_after) > WRIST_LIMIT else 0.0)
+            if best is None or cost < best[0]:
+                best = (cost, Rt)
         return best[1]
 
     def _rot_error(self, R_ee: Rotation, yaw: float | None) -> np.ndarray:
