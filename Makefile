@@ -23,7 +23,8 @@ demo: $(STAMP)
 	$(BIN)/dyngrasp bench --env ConveyorGrasp-v0 --policy expert --episodes 10 --seed 0 \
 		--out out/demo.json --video out/demo.mp4
 	$(BIN)/dyngrasp sweep --env ConveyorGrasp-v0 --policy expert --param conveyor.speed \
-		--values 0.02,0.05,0.1 --episodes 5 --seed 0 --plot out/demo_sweep.png
+		--values 0.02,0.05,0.1,0.2 --episodes 10 --seed 0 --set obs_mode=state \
+		--out out/demo_sweep.json --plot out/demo_sweep.png
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -q

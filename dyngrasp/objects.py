@@ -10,7 +10,7 @@ Sources:
 
 Every object's body frame sits at the centre of its mesh bounding box, so poses are
 comparable across sources. Sizes are normalised to everyday graspable objects (the
-shortest side 2.5-5 cm, the middle one at most 5.5 cm, the longest at most 10 cm; fixed
+shortest side 3-5.5 cm, the middle one at most 6.5 cm, the longest at most 11 cm; fixed
 per object), masses come from the convex hull volume at 500 kg/m^3 clipped to
 [0.03, 0.4] kg. Pure numpy/trimesh: no pybullet.
 """
@@ -31,8 +31,8 @@ __all__ = ["CatalogueObject", "catalogue", "object_names", "get_object", "SPLITS
 SPLITS = ("seen", "similar", "novel", "all")
 DENSITY = 500.0  # kg/m^3
 MASS_RANGE = (0.03, 0.4)  # kg
-SIZE_RANGE = (0.025, 0.05)  # shortest side, metres (fixed per object by its name)
-MAX_MID, MAX_LONG = 0.055, 0.10  # caps on the middle and longest sides: a Panda grasp fits in any resting pose
+SIZE_RANGE = (0.03, 0.055)  # shortest side, metres (fixed per object by its name)
+MAX_MID, MAX_LONG = 0.065, 0.11  # caps on the middle and longest sides: a Panda grasp fits in any resting pose
 FRICTION = 0.8
 # random_urdfs meshes that are broken in pybullet_data (found by scanning all 1000: 168 has NaN vertices)
 BROKEN_RANDOM_URDFS = frozenset({168})

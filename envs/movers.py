@@ -13,6 +13,8 @@ from .sim import Sim
 
 __all__ = ["SpeedProfile", "Belt", "ArcPlatforms", "GiverHand", "min_jerk"]
 
+HOLD_FORCE = 20.0  # N: how firmly the giver holds the object (compliant, like a hand; 5x the heaviest weight)
+
 
 class SpeedProfile:
     """Belt speed v(t) for the motion families; random parts drawn at construction."""
@@ -150,7 +152,8 @@ class GiverHand:
         self._object_quat = tuple(quat)
         for part in self.parts:
             self.sim.disable_collision(part, object_name)
-        self.sim.create_fixed_constraint(self.object_key, object_name, self.start, self._object_quat, max_force=60.0)
+        self.sim.create_fixed_constraint(self.object_key, object_name, self.start, self._object_quat,
+                                         max_force=HOLD_FORCE)
 
     def _offset(self, part: str) -> np.ndarray:
         return self._palm_offset if part == "hand_palm" else self._forearm_offset
@@ -181,7 +184,7 @@ class GiverHand:
         for part in self.parts:
             self.sim.move_constraint(part, p + self._offset(part), (0, 0, 0, 1), 2000.0)
         if self.object_key is not None and self.released_at is None:
-            self.sim.move_constraint(self.object_key, p, self._object_quat, 60.0)
+            self.sim.move_constraint(self.object_key, p, self._object_quat, HOLD_FORCE)
 
     @property
     def holding(self) -> bool:

@@ -168,14 +168,12 @@ class Panda:
         return qd / scale if scale > 1.0 else qd
 
     def _apply_gripper(self) -> None:
-        f = [self.cfg.gripper_force] * 2
-        if self._gripper_closed:
-            # velocity control at the force limit: the fingers close at gripper_speed and, once blocked,
-            # squeeze with exactly gripper_force (a position target would weaken the grip on thin objects)
-            self.sim.velocity_control(self.name, FINGER_JOINTS, [-self.cfg.gripper_speed] * 2, f)
-        else:
-            self.sim.position_control(self.name, FINGER_JOINTS, [MAX_OPENING / 2] * 2, f,
-                                      max_velocity=self.cfg.gripper_speed)
+        # force-limited position control: the fingers move at gripper_speed and squeeze with at most
+        # gripper_force (measured in these scenes, a velocity-controlled squeeze at the full force
+        # pushed more convex objects out of the fingers)
+        target = 0.0 if self._gripper_closed else MAX_OPENING / 2
+        self.sim.position_control(self.name, FINGER_JOINTS, [target] * 2, [self.cfg.gripper_force] * 2,
+                                  max_velocity=self.cfg.gripper_speed)
 
     # ------------------------------------------------------------------ contacts
     def fingers_touching(self, body: str) -> tuple[bool, bool]:

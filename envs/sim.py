@@ -187,7 +187,7 @@ class Sim:
         else:
             kw = _primitive_kwargs(obj.kind, obj.dims)
             col = c.createCollisionShape(kw.pop("shape"), **kw)
-            kw = _primitive_kwargs(obj.kind, obj.dims)
+            kw = _primitive_kwargs(obj.kind, obj.dims, visual=True)
             vis = c.createVisualShape(kw.pop("shape"), rgbaColor=list(obj.rgba), **kw)
         if col < 0:
             raise ValueError(f"pybullet could not build a collision shape for object {obj.name!r} ({obj.path})")
@@ -403,13 +403,14 @@ class Sim:
         return None
 
 
-def _primitive_kwargs(kind: str, dims: tuple[float, ...]) -> dict:
+def _primitive_kwargs(kind: str, dims: tuple[float, ...], visual: bool = False) -> dict:
+    length = "length" if visual else "height"  # pybullet names the same thing differently for the two shapes
     if kind == "box":
         return {"shape": pb.GEOM_BOX, "halfExtents": [d / 2 for d in dims]}
     if kind == "cylinder":
-        return {"shape": pb.GEOM_CYLINDER, "radius": dims[0], "height": dims[1]}
+        return {"shape": pb.GEOM_CYLINDER, "radius": dims[0], length: dims[1]}
     if kind == "capsule":
-        return {"shape": pb.GEOM_CAPSULE, "radius": dims[0], "height": dims[1]}
+        return {"shape": pb.GEOM_CAPSULE, "radius": dims[0], length: dims[1]}
     if kind == "sphere":
         return {"shape": pb.GEOM_SPHERE, "radius": dims[0]}
     raise ValueError(f"unknown primitive kind {kind!r}")

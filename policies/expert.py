@@ -26,6 +26,7 @@ DESCEND_SPEED = 0.25  # m/s, top descending speed (slows to 3 cm/s at the grasp 
 TIP_CLEARANCE = 0.01  # m: closing line above any support surface
 FINGERTIP_DROP = 0.006  # m: the closing line (near the fingertips) lies this far below the EE point
 OPEN_WIDTH = 0.08  # m: the Panda's full opening, with which the fingers come down
+PLAN_MUS = (0.2, 0.3, 0.4, 0.5, 0.6)  # friction the planner may rely on (the simulated pads give ~0.96)
 WRIST_LIMIT = 2.75  # rad: keep joint 7 this far inside its +-2.97 rad range
 
 
@@ -234,13 +235,13 @@ class ExpertPolicy:
         c_w = side * so[:, None] + np.stack([np.zeros(n), np.zeros(n), tz], 1)
         Rinv = R.inv()
         c, x, y = Rinv.apply(c_w), Rinv.apply(x_w), Rinv.apply(y_w)
-        res = antipodal_arrays(caster, c, x, y, np.full(n, OPEN_WIDTH), PANDA, pad_gate=False)
+        res = antipodal_arrays(caster, c, x, y, np.full(n, OPEN_WIDTH), PANDA, mus=PLAN_MUS, pad_gate=False)
         # the fingers close symmetrically: centre each candidate on its contacts and check again
         mid = res.contacts.mean(axis=1)
         shift = np.einsum("ij,ij->i", mid - c, y)
         shift = np.where(res.valid, shift, 0.0)
         c2 = c + y * shift[:, None]
-        res2 = antipodal_arrays(caster, c2, x, y, np.full(n, OPEN_WIDTH), PANDA, pad_gate=False)
+        res2 = antipodal_arrays(caster, c2, x, y, np.full(n, OPEN_WIDTH), PANDA, mus=PLAN_MUS, pad_gate=False)
         ok = (res2.mu > 0) & ~res2.collision & (res2.contact_width < MAX_GRASP_WIDTH) & (res2.contact_width > 0.008)
         c2_w = R.apply(c2)
         line_off = np.abs(np.einsum("ij,ij->i", c2_w, side))  # distance of the grasp line from the centre (m)

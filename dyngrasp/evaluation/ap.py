@@ -321,7 +321,7 @@ def eval_split(detector: Any, split: str, scenes: int = 30, *, views: int = 4, r
 
     Returns ``detector``, ``split``, ``scenes``, ``images``, ``AP``, ``AP0.8``, ``AP0.4`` (percent),
     ``AP_mu`` (percent per mu), ``per_scene`` (split, index, seed, images, AP, AP0.8, AP0.4,
-    ``detect_s``), ``wall_time_s`` and ``detect_time_s``."""
+    ``detect_s``), ``testset`` (the scene fingerprint per split), ``wall_time_s`` and ``detect_time_s``."""
     from tqdm import tqdm
 
     from envs.datasets import TEST_SPLITS, TestSet
