@@ -10,6 +10,8 @@ grasp-eval.md`` §2.1, with the voxel-occupancy test of §2.5):
    as graspnet-baseline's ``remove_invisible_grasp_points``.
 3. Cap: per object, at most ``max_per_object`` visible grasps go on to the collision check: the best
    (lowest mu) first, ties broken by a fixed seeded shuffle (so the kept ones spread over the surface).
+   Each is opened wide enough that its fingers clear the object's own surface over the whole finger
+   footprint (the evaluation's box model), not only at the contact line; wider than the gripper: dropped.
 4. Collision with the other objects and the table: an occupancy grid (world frame, ``voxel`` m pitch)
    holds one bit per object (voxels of its surface samples and its interior), and a grasp of object i
    collides when any template point of the gripper's two finger boxes or palm box (at the grasp's
@@ -302,7 +304,10 @@ def scene_grasps(object_poses: dict[int, tuple[Any, np.ndarray]], frame: RGBDFra
         order = order[:max_per_object]
         if len(order) == 0:
             continue
-        g = _subset(lab, order, oid).transformed(T, "world")
+        g = _clear_own_footprint(_subset(lab, order, oid), e.caster, gripper)
+        if len(g) == 0:
+            continue
+        g = g.transformed(T, "world")
         own = np.full(len(g), np.uint64(1) << np.uint64(j), dtype=np.uint64)
         hit = collides(g, own, grid, gripper, table_z, voxel, check_closing_region)
         per_obj.append(g[np.nonzero(~hit)[0]])
@@ -310,6 +315,26 @@ def scene_grasps(object_poses: dict[int, tuple[Any, np.ndarray]], frame: RGBDFra
         return GraspSet.empty("camera")
     allg = GraspSet.concatenate(per_obj, "world")
     return allg.transformed(invert_transform(frame.T_world_cam), "camera").sorted()
+
+
+def _clear_own_footprint(g: GraspSet, caster: MeshCaster, gripper: GripperSpec, margin: float = 0.003) -> GraspSet:
+    """Open each grasp (object frame) wide enough that its fingers, over their whole footprint
+    (approach from -palm_depth to the tips, height +-h/2, as in the evaluation's box model), clear
+    the object's own surface points; drop grasps that would then exceed the gripper."""
+    P = getattr(caster, "_footprint_points", None)
+    if P is None:  # 4 mm-spaced surface points, kept on the caster (which is cached with the labels)
+        pts, _ = trimesh.sample.sample_surface(caster.mesh, 4000, seed=0)
+        vox = np.unique(np.floor(pts / 0.004).astype(np.int64), axis=0, return_index=True)[1]
+        P = caster._footprint_points = np.asarray(pts[vox], dtype=float)
+    local = np.einsum("npk,nkj->npj", P[None] - g.translations[:, None], g.rotations)  # (N, P, 3)
+    foot = ((local[..., 0] > -gripper.palm_depth) & (local[..., 0] < g.depths[:, None])
+            & (np.abs(local[..., 2]) < gripper.height / 2))
+    half = np.where(foot, np.abs(local[..., 1]), 0.0).max(axis=1)
+    width = np.maximum(g.widths, 2.0 * (half + margin))
+    keep = width <= gripper.max_width
+    g = g[np.nonzero(keep)[0]]
+    g.widths = width[keep]
+    return g
 
 
 def _subset(lab: ObjectLabels, idx: np.ndarray, object_id: int) -> GraspSet:
