@@ -34,6 +34,9 @@ HAND_LINK = 8
 EE_LINK = 11
 MAX_OPENING = 0.08  # m
 STATE_SIZE = 7 + 7 + 3 + 4 + 1
+# Finger pads stiffer than the URDF's soft contact (3e4 N/m, 1e3 N s/m): with the soft pads, convex
+# objects sank in, pivoted and were squeezed out (handover 86 % -> 92 %, conveyor 96 % -> 94 %, 50 seeds).
+_FINGER_CONTACT = {"contactStiffness": 1.0e6, "contactDamping": 1.0e4}
 
 
 _LIGHT_URDF: str | None = None
@@ -89,7 +92,8 @@ class Panda:
         self.sim.reset_joints(self.name, FINGER_JOINTS, [MAX_OPENING / 2] * 2)
         for link in FINGER_LINKS:
             self.sim.change_dynamics(self.name, link, lateralFriction=self.cfg.finger_friction,
-                                     spinningFriction=0.03, frictionAnchor=True)
+                                     spinningFriction=0.03, frictionAnchor=True,
+                                     **_FINGER_CONTACT)
         # the fingers are coupled as on the real hand: they close symmetrically about the hand's centre
         self.sim.create_gear_constraint("panda_fingers", self.name, FINGER_JOINTS[0], FINGER_JOINTS[1])
         self.sim.velocity_control(self.name, ARM_JOINTS, np.zeros(7), self.tau_max)
