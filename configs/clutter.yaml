@@ -33,7 +33,7 @@ camera:
   latency_steps: 0              # control steps between capture and delivery
   frame_every: 1                # control steps per frame
 task:
-  time_limit: 90.0              # s
+  time_limit: 150.0             # s (a guard: the episode ends when clear or after 15 attempts)
   lift_height: 0.10             # m above the pick height
   hold_time: 1.0                # s held between both fingers
   reward_mode: sparse           # sparse | dense

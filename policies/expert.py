@@ -85,6 +85,9 @@ class ExpertPolicy:
             self.failures.clear()  # the scene changed: objects that failed before may be free now
         if self.target is None:
             self.target = self._choose(objects, ee)
+            if self.target is None and self.scene == "clutter" and self.failures:
+                self.failures.clear()  # every object left has failed twice: try them all again
+                self.target = self._choose(objects, ee)
             if self.target is None:
                 return self._servo(ee, R_ee, np.array([0.45, 0.0, self.home_z]), None, np.zeros(3), close=False)
             self._plan_grasp(objects[self.target], objects)
