@@ -65,7 +65,9 @@ class Belt:
 
     def update(self, t: float) -> None:
         v = self.profile(t)
-        self.sim.velocity_control("belt", [0], [v], [5000.0])
+        if v != getattr(self, "_v", None):  # the motor keeps its target: only send changes
+            self._v = v
+            self.sim.velocity_control("belt", [0], [v], [5000.0])
 
 
 def min_jerk(p0: np.ndarray, p1: np.ndarray, tau: float) -> np.ndarray:
