@@ -3,6 +3,7 @@ bookkeeping, collision failures and privileged ground truth for ``info``."""
 
 from __future__ import annotations
 
+from abc import ABC, abstractmethod
 from dataclasses import dataclass
 
 import numpy as np
@@ -65,7 +66,7 @@ class GraspMonitor:
                 self.pick_z = None
 
 
-class Task:
+class Task(ABC):
     """Base of a scene's rules. Subclasses build the scene in :meth:`load_scene`."""
 
     scene = ""
@@ -122,15 +123,16 @@ class Task:
         self.build_table()
         self.load_scene(rng)
 
+    @abstractmethod
     def load_scene(self, rng: np.random.Generator) -> None:
-        raise NotImplementedError
+        """Spawn the scene's movers and objects (the table and robot exist already)."""
 
     def at_rest(self, speed: float) -> bool:
         """Every object moves slower than ``speed`` (m/s)."""
         return all(np.linalg.norm(self.sim.get_velocity(n)[0]) < speed for n in self.objects)
 
     # ------------------------------------------------------------------ stepping
-    def before_substep(self, t: float, dt: float) -> None:
+    def before_substep(self, t: float, dt: float) -> None:  # noqa: B027 (optional hook)
         """Drive the movers (called before every physics step)."""
 
     def after_control_step(self, t: float, dt: float) -> None:
@@ -153,7 +155,7 @@ class Task:
         if t >= self.cfg.task.time_limit - 1e-9 and not self.flags["success"]:
             self.flags["timeout"] = True
 
-    def update_scene(self, t: float, dt: float) -> None:
+    def update_scene(self, t: float, dt: float) -> None:  # noqa: B027 (optional hook)
         """Scene-specific rules after the common ones."""
 
     # ------------------------------------------------------------------ results
