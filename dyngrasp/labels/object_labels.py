@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import logging
 import os
 import tempfile
 import time
@@ -43,6 +44,8 @@ import trimesh
 from ..grasps import GraspSet
 from ..grippers import PANDA, GripperSpec
 from .antipodal import MU_LIST, MeshCaster, antipodal_arrays
+
+log = logging.getLogger(__name__)
 
 __all__ = ["ObjectLabels", "object_labels", "labels_cache_dir", "generate_views", "view_rotations",
            "DEPTHS", "LABEL_VERSION", "poisson_disk_surface", "compute_object_labels", "cache_key", "cached_path"]
@@ -305,8 +308,8 @@ def object_labels(obj_or_mesh, gripper: GripperSpec = PANDA, cache_dir: str | os
     if use_cache and path.exists():
         try:
             return ObjectLabels.load(path)
-        except Exception:  # truncated or from an incompatible version: rebuild
-            pass
+        except Exception as e:  # truncated or from an incompatible version: rebuild
+            log.warning("%s: cached labels unreadable (%s); rebuilding", path, e)
     lab = compute_object_labels(mesh, gripper, n_views, n_angles, depths, spacing, cull_deg, width_margin, rng_seed,
                                 name)
     lab.key = key
