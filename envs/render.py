@@ -112,7 +112,7 @@ class RaycastRenderer:
         key = (width, height, near, *np.round(K.ravel(), 6), *np.round(T_world_cam.ravel(), 9),
                *[(self._parts[i].key, self._parts[i].rgb.tobytes(), np.round(poses[i], 9).tobytes()) for i in static])
         if key not in self._static_cache:
-            z = np.full(n, np.inf)
+            z = np.full(n, np.inf, dtype=np.float32)  # Embree's distances are float32 anyway
             seg = np.full(n, -1, dtype=np.int32)
             nrm = np.zeros((n, 3))
             for i in static:
@@ -123,9 +123,13 @@ class RaycastRenderer:
             # static part indices are stored by position among the static parts, so the cache survives resets
             self._static_cache[key] = (z, seg, rgb, static)
         z0, seg0, rgb0, static0 = self._static_cache[key]
-        remap = np.full(len(self._parts) + 1, -1, dtype=np.int32)
-        remap[np.asarray(static0, dtype=int)] = np.asarray(static, dtype=int)
-        z, seg = z0.copy(), remap[seg0]
+        if static0 == static:
+            seg = seg0.copy()
+        else:
+            remap = np.full(len(self._parts) + 1, -1, dtype=np.int32)
+            remap[np.asarray(static0, dtype=int)] = np.asarray(static, dtype=int)
+            seg = remap[seg0]
+        z = z0.copy()
         if getattr(self, "_nrm", None) is None or len(self._nrm) != n:
             self._nrm = np.empty((n, 3))  # only pixels a moving part claims this frame are read back
         nrm = self._nrm
@@ -144,11 +148,12 @@ class RaycastRenderer:
         dyn = np.flatnonzero(touched)
         if dyn.size:
             rgb[dyn] = self._shade(seg[dyn], nrm[dyn], np.ones(dyn.size, bool))
-        far_px = ~(np.isfinite(z) & (z <= far))
-        depth = np.where(far_px, 0.0, z).astype(np.float32).reshape(height, width)
-        seg = np.where(far_px, -1, seg).reshape(height, width)
+        far_px = ~(z <= far)  # also true for inf (no hit)
+        z[far_px] = 0.0
+        seg[far_px] = -1
         rgb[far_px] = _BACKGROUND
-        return RenderResult(rgb.reshape(height, width, 3), depth, seg.astype(np.int32), self.labels)
+        return RenderResult(rgb.reshape(height, width, 3), z.reshape(height, width), seg.reshape(height, width),
+                            self.labels)
 
     def _poses(self) -> list[np.ndarray]:
         by_body: dict[str, list[int]] = {}
