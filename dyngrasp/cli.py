@@ -2,11 +2,12 @@
 ``labels build`` (cache object-level grasp labels).
 
     dyngrasp bench --env ConveyorGrasp-v0 --policy expert --episodes 50 --seed 0 --out out/r.json
+    dyngrasp bench --env ClutterGrasp-v0 --policy expert --policy-arg grasp_source=planner
     dyngrasp sweep --env ConveyorGrasp-v0 --policy expert --param conveyor.speed --values 0.02,0.05,0.1
     dyngrasp labels build --objects seen --limit 10 --workers 2
     dyngrasp eval-ap --detector heuristic --split seen --scenes 30 --out out/ap.json
 
-User errors (unknown env or policy, bad ``--set``) print one line and exit with code 2.
+User errors (unknown env, policy or policy option, bad ``--set``) print one line and exit with code 2.
 """
 
 from __future__ import annotations
@@ -19,7 +20,15 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from .bench import BenchError, parse_overrides, parse_values, plot_sweep, run_episodes, run_sweep
+from .bench import (
+    BenchError,
+    parse_overrides,
+    parse_policy_options,
+    parse_values,
+    plot_sweep,
+    run_episodes,
+    run_sweep,
+)
 
 __all__ = ["main", "format_report", "format_sweep", "format_ap"]
 
@@ -43,6 +52,8 @@ def format_report(res: dict[str, Any]) -> str:
         f"{res['env']}  policy={res['policy']}  episodes={n}  seeds {res['seed']}..{res['seed'] + n - 1}"
         f"  ({res['wall_time_s']:.1f} s wall)",
     ]
+    if res.get("policy_options"):
+        lines.append(f"policy options {json.dumps(res['policy_options'])}")
     if res.get("overrides"):
         lines.append(f"overrides      {json.dumps(res['overrides'])}")
     rate = _pct(res["success_rate"]).strip()
@@ -98,6 +109,9 @@ def _positive_int(text: str) -> int:
 def _common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--env", required=True, help="env id, e.g. ConveyorGrasp-v0")
     p.add_argument("--policy", default="expert", help="expert | random | idle (default expert)")
+    p.add_argument("--policy-arg", dest="policy_options", action="append", default=[], metavar="NAME=VALUE",
+                   help="policy option with a YAML value, repeatable: --policy-arg grasp_source=planner "
+                        "(expert: grasp_source=oracle|planner, max_tilt_deg)")
     p.add_argument("--episodes", type=_positive_int, default=10, help="episodes (per value for sweep)")
     p.add_argument("--seed", type=int, default=0, help="episode i is reset with seed + i")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
@@ -135,6 +149,14 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--seed", type=int, default=0, help="detector seed (random, heuristic)")
     ap.add_argument("--out", help="write the result (JSON) here")
     ap.add_argument("--no-progress", action="store_true", help="no progress bar")
+    ap.add_argument("--checkpoint", default=None, help="rngnet: model.pt (default: the shipped checkpoint)")
+    ap.add_argument("--patch-size", type=_positive_int, default=None, help="rngnet: S (default: the checkpoint's)")
+    ap.add_argument("--backend", default=None, help="rngnet: eager | bf16 | torchscript | torchscript-bf16")
+    ap.add_argument("--depth-noise", type=float, default=0.0, help="Gaussian depth noise sigma (m) added to the "
+                    "test images (robustness)")
+    from .cli_rngnet import add_parsers
+
+    add_parsers(sub, _positive_int)
     return parser
 
 
@@ -146,8 +168,9 @@ def _write_json(path: str, data: Any) -> None:
 
 def _bench(args: argparse.Namespace) -> int:
     overrides = parse_overrides(args.overrides)
+    options = parse_policy_options(args.policy_options)
     res = run_episodes(args.env, args.policy, args.episodes, args.seed, overrides, video=args.video,
-                       progress=not args.no_progress)
+                       progress=not args.no_progress, policy_options=options)
     print(format_report(res))
     if args.out:
         _write_json(args.out, res)
@@ -158,15 +181,16 @@ def _bench(args: argparse.Namespace) -> int:
 def _sweep(args: argparse.Namespace) -> int:
     overrides = parse_overrides(args.overrides)
     values = parse_values(args.values)
+    options = parse_policy_options(args.policy_options)
     rows = run_sweep(args.env, args.policy, args.param, values, args.episodes, args.seed, overrides,
-                     progress=not args.no_progress)
+                     progress=not args.no_progress, policy_options=options)
     print(format_sweep(rows, args.param))
     plot = args.plot or f"sweep_{re.sub(r'[^A-Za-z0-9_.-]', '_', args.param)}.png"
     plot_sweep(rows, args.param, plot)
     print(f"wrote {plot}")
     if args.out:
         _write_json(args.out, {
-            "env": args.env, "policy": args.policy, "param": args.param, "values": values,
+            "env": args.env, "policy": args.policy, "policy_options": options, "param": args.param, "values": values,
             "episodes": args.episodes, "seed": args.seed, "overrides": overrides, "rows": rows,
         })
         print(f"wrote {args.out}")
@@ -235,7 +259,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of ``dyngrasp``; returns the exit code (2 for user errors)."""
     args = build_parser().parse_args(argv)
     try:
-        return {"bench": _bench, "sweep": _sweep, "labels": _labels, "eval-ap": _eval_ap}[args.command](args)
+        from .cli_rngnet import COMMANDS, UserError
+
+        try:
+            cmds = {"bench": _bench, "sweep": _sweep, "labels": _labels, "eval-ap": _eval_ap, **COMMANDS}
+            return cmds[args.command](args)
+        except UserError as e:
+            raise BenchError(str(e)) from None
     except BenchError as e:
         print(f"dyngrasp: error: {e}", file=sys.stderr)
         return 2

@@ -18,7 +18,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-__all__ = ["GraspSet", "rngnet_rotation", "grasp_nms", "DEFAULT_HEIGHT"]
+__all__ = ["GraspSet", "rngnet_rotation", "rngnet_angles", "grasp_nms", "DEFAULT_HEIGHT"]
 
 DEFAULT_HEIGHT = 0.02
 _C = np.array([[0.0, -1.0, 0.0], [0.0, 0.0, -1.0], [1.0, 0.0, 0.0]])  # R0(0)
@@ -30,6 +30,15 @@ def rngnet_rotation(theta, gamma, beta) -> np.ndarray:
     # R0(theta) = C Rx(-theta): an intrinsic X-Z-Y sequence after C
     m = Rotation.from_euler("XZY", np.stack([-theta, gamma, beta], axis=1)).as_matrix()
     return _C @ m
+
+
+def rngnet_angles(rotations: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """RNGNet angles (theta in [-pi/2, pi/2), gamma, beta), each (N,), of rotation matrices (N, 3, 3)."""
+    rotations = np.asarray(rotations, dtype=float).reshape(-1, 3, 3)
+    if len(rotations) == 0:
+        return np.zeros(0), np.zeros(0), np.zeros(0)
+    ang = Rotation.from_matrix(np.einsum("ij,njk->nik", _C.T, rotations)).as_euler("XZY")
+    return _wrap_theta(-ang[:, 0], ang[:, 1], ang[:, 2])
 
 
 def _wrap_theta(theta, gamma, beta):
@@ -152,9 +161,7 @@ class GraspSet:
 
     def to_rngnet(self) -> np.ndarray:
         """RNGNet rows (N, 7): x, y, z, theta in [-pi/2, pi/2), gamma, beta, width (camera frame)."""
-        m = np.einsum("ij,njk->nik", _C.T, self.rotations)
-        ang = Rotation.from_matrix(m).as_euler("XZY") if len(self) else np.zeros((0, 3))
-        theta, gamma, beta = _wrap_theta(-ang[:, 0], ang[:, 1], ang[:, 2])
+        theta, gamma, beta = rngnet_angles(self.rotations)
         return np.concatenate([self.translations, theta[:, None], gamma[:, None], beta[:, None],
                                self.widths[:, None]], axis=1)
 

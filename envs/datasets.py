@@ -27,7 +27,7 @@ from __future__ import annotations
 
 import os
 import zlib
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -36,7 +36,7 @@ import numpy as np
 from dyngrasp.geometry import intrinsics_from_fov, look_at, pose_to_matrix
 
 __all__ = ["build_test_scene", "TestSet", "scene_seed", "scene_fingerprint", "cache_root", "TEST_SPLITS",
-           "FORMAT_VERSION"]
+           "FORMAT_VERSION", "render_clutter_scene"]
 
 TEST_SPLITS = ("seen", "similar", "novel")
 FORMAT_VERSION = 1  # bump when the scene content changes: old cache files are then ignored
@@ -108,16 +108,33 @@ def build_test_scene(split: str, scene_index: int, views: int = 4, width: int = 
         raise ValueError(f"unknown test split {split!r}; expected one of {', '.join(TEST_SPLITS)}")
     if views < 1:
         raise ValueError(f"views must be >= 1, got {views}")
+    seed = scene_seed(split, scene_index)
+    scene = render_clutter_scene(split, seed, lambda rng, centre: _camera_poses(rng, centre, views), width, height)
+    scene.update(split=split, index=int(scene_index))
+    return scene
+
+
+def render_clutter_scene(objects: str | list[str], seed: int,
+                         camera_poses: Callable[[np.random.Generator, np.ndarray], list[np.ndarray]],
+                         width: int = WIDTH, height: int = HEIGHT, fov_y_deg: float = FOV_Y_DEG) -> dict[str, Any]:
+    """One settled ``ClutterGrasp-v0`` reset (env seed ``seed``) rendered without the robot.
+
+    objects: a catalogue split name, or a list of catalogue object names to draw from.
+    camera_poses(rng, workspace_centre) -> list of T_world_cam; ``rng`` is seeded from ``seed``.
+    Returns the scene dict of the module doc (``split`` is the objects' source, ``index`` -1)."""
     import gymnasium as gym
 
     import envs  # noqa: F401  (registers the ids)
 
-    seed = scene_seed(split, scene_index)
-    env = gym.make("ClutterGrasp-v0", obs_mode="state", objects=split,
+    env = gym.make("ClutterGrasp-v0", obs_mode="state", objects=objects if isinstance(objects, str) else "seen",
                    camera={"width": min(width, 160), "height": min(height, 90)})
     try:
-        env.reset(seed=seed)
         u = env.unwrapped
+        if not isinstance(objects, str):
+            if not objects:
+                raise ValueError("objects: empty list of catalogue names")
+            u.task.set_object_pool(list(objects))
+        env.reset(seed=seed)
         renderer = u.renderer
         renderer.remove_body(u.robot.name)
         names = list(u.task.objects)
@@ -125,8 +142,8 @@ def build_test_scene(split: str, scene_index: int, views: int = 4, width: int = 
         T_world_obj = np.stack([pose_to_matrix(*u.sim.get_pose(n)) for n in names]) if names else np.zeros((0, 4, 4))
         centre = np.array([*u.cfg.scene.centre, 0.0])
         rng = np.random.default_rng(seed)
-        K = intrinsics_from_fov(width, height, FOV_Y_DEG)
-        poses = _camera_poses(rng, centre, views)
+        K = intrinsics_from_fov(width, height, fov_y_deg)
+        poses = camera_poses(rng, centre)
         rgb, depth, seg = [], [], []
         for T in poses:
             r = renderer.render(K, T, width, height, NEAR, FAR)
@@ -142,12 +159,14 @@ def build_test_scene(split: str, scene_index: int, views: int = 4, width: int = 
         env.close()
     T_world_table = np.eye(4)
     T_world_table[:3, 3] = centre
+    views = len(poses)
     return {
         "rgb": np.stack(rgb), "depth": np.stack(depth), "seg": np.stack(seg),
         "K": np.repeat(K[None], views, axis=0), "T_world_cam": np.stack(poses),
         "object_names": np.array(names, dtype=str), "object_catalogue": np.array(catalogue_names, dtype=str),
         "T_world_obj": T_world_obj, "T_world_table": T_world_table,
-        "split": split, "index": int(scene_index), "seed": int(seed), "width": int(width), "height": int(height),
+        "split": objects if isinstance(objects, str) else "list", "index": -1, "seed": int(seed),
+        "width": int(width), "height": int(height),
     }
 
 

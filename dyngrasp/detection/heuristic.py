@@ -40,6 +40,37 @@ from ..grippers import PANDA, GripperSpec
 __all__ = ["HeuristicDetector"]
 
 
+def dominant_plane(pts: np.ndarray, rng: np.random.Generator, thresh: float = 0.005,
+                   iters: int = 80) -> tuple[np.ndarray, float] | None:
+    """Dominant plane n . p + c = 0 (n toward the camera at the origin) of points (N, 3) by RANSAC,
+    or None when no plane holds 15 % of the points. thresh: inlier distance (m)."""
+    if len(pts) < 50:
+        return None
+    best, best_n = None, 0
+    tri = rng.integers(0, len(pts), (iters, 3))
+    for a, b, c in tri:
+        n = np.cross(pts[b] - pts[a], pts[c] - pts[a])
+        nn = np.linalg.norm(n)
+        if nn < 1e-9:
+            continue
+        n /= nn
+        k = int((np.abs(pts @ n - n @ pts[a]) < thresh).sum())
+        if k > best_n:
+            best, best_n = (n, -float(n @ pts[a])), k
+    if best is None or best_n < 0.15 * len(pts):
+        return None
+    n, c = best
+    inl = np.abs(pts @ n + c) < thresh  # refine by least squares on the inliers
+    q = pts[inl]
+    centroid = q.mean(axis=0)
+    _, _, vt = np.linalg.svd(q - centroid, full_matrices=False)
+    n = vt[2]
+    c = -float(n @ centroid)
+    if c < 0:  # the camera (origin) on the positive side
+        n, c = -n, -c
+    return n, c
+
+
 def _voxel_down(points: np.ndarray, voxel: float) -> np.ndarray:
     """Centroids (M, 3) of the points in each occupied ``voxel`` (m) cell."""
     if len(points) == 0:
@@ -120,32 +151,7 @@ class HeuristicDetector:
 
     # ------------------------------------------------------------------ steps
     def _plane(self, pts: np.ndarray, rng: np.random.Generator, iters: int = 80) -> tuple[np.ndarray, float] | None:
-        """Dominant plane n . p + c = 0 (n toward the camera) by RANSAC, or None."""
-        if len(pts) < 50:
-            return None
-        best, best_n = None, 0
-        tri = rng.integers(0, len(pts), (iters, 3))
-        for a, b, c in tri:
-            n = np.cross(pts[b] - pts[a], pts[c] - pts[a])
-            nn = np.linalg.norm(n)
-            if nn < 1e-9:
-                continue
-            n /= nn
-            k = int((np.abs(pts @ n - n @ pts[a]) < self.plane_thresh).sum())
-            if k > best_n:
-                best, best_n = (n, -float(n @ pts[a])), k
-        if best is None or best_n < 0.15 * len(pts):
-            return None
-        n, c = best
-        inl = np.abs(pts @ n + c) < self.plane_thresh  # refine by least squares on the inliers
-        q = pts[inl]
-        centroid = q.mean(axis=0)
-        _, _, vt = np.linalg.svd(q - centroid, full_matrices=False)
-        n = vt[2]
-        c = -float(n @ centroid)
-        if c < 0:  # the camera (origin) on the positive side
-            n, c = -n, -c
-        return n, c
+        return dominant_plane(pts, rng, self.plane_thresh, iters)
 
     def _normals(self, tree: cKDTree, cloud: np.ndarray, pts: np.ndarray) -> np.ndarray:
         k = min(self.normal_k, len(cloud))

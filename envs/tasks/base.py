@@ -91,6 +91,12 @@ class Task(ABC):
                 self._pool = catalogue(src)
         return self._pool
 
+    def set_object_pool(self, names: list[str]) -> None:
+        """Draw objects from these catalogue names instead of ``cfg.objects`` (e.g. a training subset)."""
+        for n in names:
+            get_object(n)  # raises a clear error for an unknown name
+        self._pool = list(names)
+
     def sample_objects(self, rng: np.random.Generator, n: int) -> list[CatalogueObject]:
         pool = self.object_pool()
         idx = rng.choice(len(pool), size=n, replace=len(pool) < n)

@@ -1,0 +1,193 @@
+"""``RNGNetDetector``: the GraspDetector of the seed paper on one RGB-D frame.
+
+Pipeline: patch centres (uniform in a workspace mask, farthest-point samples of the foreground, or given
+by the caller) -> depth-adaptive NGS patches -> RNGNet -> top-k anchor cells per patch -> optional
+model-free collision check against the observed cloud -> grasp NMS. Camera frame, OpenCV-style, metres.
+"""
+
+from __future__ import annotations
+
+import time
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from ..geometry import RGBDFrame
+from ..grasps import GraspSet
+from ..grippers import PANDA, GripperSpec
+from .decode import collision_free, decode
+from .model import ModelConfig, RNGNet
+from .patches import extract_patches, foreground_centres, lift_pixels, source_map, uniform_centres
+from .train import CHECKPOINT_FORMAT
+
+__all__ = ["RNGNetDetector", "default_checkpoint", "load_checkpoint", "CheckpointError"]
+
+CENTER_MODES = ("auto", "uniform", "fps")
+BACKENDS = ("eager", "bf16", "torchscript", "torchscript-bf16")
+
+
+class CheckpointError(RuntimeError):
+    """A checkpoint is missing, unreadable or does not match the network."""
+
+
+def default_checkpoint() -> Path:
+    """The checkpoint shipped with the package (trained on the seen objects, Panda w_ref 0.06 m)."""
+    return Path(str(resources.files("dyngrasp.rngnet") / "checkpoints" / "rngnet_panda.pt"))
+
+
+def load_checkpoint(path: str | Path | None = None) -> tuple[RNGNet, dict[str, Any]]:
+    """Network (eval mode) and checkpoint dict; clear errors for a missing file or mismatched weights."""
+    p = Path(path) if path is not None else default_checkpoint()
+    if not p.exists():
+        hint = " (the shipped checkpoint is missing: reinstall dyngrasp)" if path is None else ""
+        raise CheckpointError(f"RNGNet checkpoint not found: {p}{hint}")
+    try:
+        ck = torch.load(p, map_location="cpu", weights_only=False)
+    except Exception as e:
+        raise CheckpointError(f"cannot read RNGNet checkpoint {p}: {type(e).__name__}: {e}") from e
+    if not isinstance(ck, dict) or "model" not in ck:
+        raise CheckpointError(f"{p} is not an RNGNet checkpoint (no 'model' entry); train.py's last.pt holds the "
+                              "optimiser: use model.pt")
+    if ck.get("format") != CHECKPOINT_FORMAT:
+        raise CheckpointError(f"{p}: checkpoint format {ck.get('format')!r}, this dyngrasp reads {CHECKPOINT_FORMAT}")
+    try:
+        cfg = ModelConfig(**ck["model_config"])
+    except TypeError as e:
+        raise CheckpointError(f"{p}: model_config does not match this dyngrasp's ModelConfig: {e}") from e
+    net = RNGNet(cfg)
+    own = net.state_dict()
+    missing = sorted(set(own) - set(ck["model"]))
+    unexpected = sorted(set(ck["model"]) - set(own))
+    shapes = [f"{k}: checkpoint {tuple(ck['model'][k].shape)} vs network {tuple(own[k].shape)}"
+              for k in own if k in ck["model"] and tuple(ck["model"][k].shape) != tuple(own[k].shape)]
+    if missing or unexpected or shapes:
+        parts = []
+        if missing:
+            parts.append(f"missing {len(missing)} tensors (e.g. {', '.join(missing[:3])})")
+        if unexpected:
+            parts.append(f"unexpected {len(unexpected)} tensors (e.g. {', '.join(unexpected[:3])})")
+        if shapes:
+            parts.append("shape mismatch: " + "; ".join(shapes[:3]))
+        raise CheckpointError(f"{p} does not match RNGNet({cfg}): " + "; ".join(parts))
+    net.load_state_dict(ck["model"])
+    net.eval()
+    for k in ("gamma", "beta"):
+        if k not in ck or len(ck[k]) != cfg.anchors:
+            raise CheckpointError(f"{p}: learned anchors '{k}' missing or not of length {cfg.anchors}")
+    return net, ck
+
+
+class RNGNetDetector:
+    """RNGNet grasp detector (implements ``GraspDetector``).
+
+    checkpoint: path of a ``model.pt`` (None: the shipped one). gripper: sets w_ref (NGS), so a scaled
+    gripper gets a proportionally larger receptive field without retraining. num_centers: patches per frame.
+    patch_size: S (None: the size the checkpoint was trained at). center_mode: ``auto`` (uniform inside
+    ``mask`` when given, else farthest-point samples of the foreground), ``uniform`` or ``fps``. top_k: anchor
+    cells decoded per patch. collision_check: drop grasps whose fingers or palm hit the observed cloud.
+    backend: ``eager`` (fp32), ``bf16`` (autocast), ``torchscript`` or ``torchscript-bf16``.
+    """
+
+    name = "rngnet"
+
+    def __init__(self, checkpoint: str | Path | None = None, gripper: GripperSpec = PANDA, device: str = "cpu",
+                 num_centers: int = 48, patch_size: int | None = None, center_mode: str = "auto", top_k: int = 10,
+                 collision_check: bool = True, nms: bool = True, threads: int | None = 2, seed: int = 0,
+                 backend: str = "eager", max_grasps: int | None = 300) -> None:
+        if center_mode not in CENTER_MODES:
+            raise ValueError(f"center_mode must be one of {', '.join(CENTER_MODES)}, got {center_mode!r}")
+        if backend not in BACKENDS:
+            raise ValueError(f"backend must be one of {', '.join(BACKENDS)}, got {backend!r}")
+        if num_centers < 1:
+            raise ValueError(f"num_centers must be >= 1, got {num_centers}")
+        if device != "cpu" and not torch.cuda.is_available():
+            raise ValueError(f"device {device!r} requested but CUDA is not available; use device='cpu'")
+        if threads:
+            torch.set_num_threads(int(threads))
+        self.net, ck = load_checkpoint(checkpoint)
+        self.device = torch.device(device)
+        self.net.to(self.device)
+        self.gamma, self.beta = ck["gamma"].float(), ck["beta"].float()
+        trained = int(ck.get("sampler_config", {}).get("patch_size", 32))
+        self.patch_size = int(patch_size) if patch_size is not None else trained
+        if self.patch_size < 8:
+            raise ValueError(f"patch_size must be >= 8, got {self.patch_size}")
+        sc = ck.get("sampler_config", {})
+        self.adaptive = bool(sc.get("adaptive", True))
+        self.fixed_side_px = float(sc.get("fixed_side_px", 110.0))
+        self.normalise = bool(sc.get("normalise", True))
+        self.trained_w_ref = float(ck.get("w_ref", PANDA.w_ref))
+        self.gripper, self.num_centers, self.center_mode = gripper, int(num_centers), center_mode
+        self.top_k, self.collision_check, self.nms, self.seed = int(top_k), collision_check, nms, seed
+        self.max_grasps, self.backend = max_grasps, backend
+        self.checkpoint_info = {k: ck.get(k) for k in ("step", "elapsed_s")}
+        self._forward = self._make_forward(backend)
+        self.last_timing: dict[str, float] = {}
+
+    def _make_forward(self, backend: str):
+        net = self.net
+        if backend.startswith("torchscript"):
+            net = torch.jit.script(net)
+        bf16 = backend.endswith("bf16")
+
+        def fwd(x: torch.Tensor) -> dict[str, torch.Tensor]:
+            with torch.inference_mode(), torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
+                out = net(x)
+            return {k: v.float() for k, v in out.items()}
+
+        return fwd
+
+    # ------------------------------------------------------------------ steps
+    def centres(self, frame: RGBDFrame, mask: np.ndarray | None = None) -> np.ndarray:
+        """(M, 3) camera-frame patch centres for ``frame`` by ``center_mode`` (see the class doc)."""
+        rng = np.random.default_rng(self.seed)
+        mode = self.center_mode
+        if mode == "auto":
+            mode = "uniform" if mask is not None else "fps"
+        if mode == "uniform":
+            uv = uniform_centres(frame.depth, mask, self.num_centers, rng)
+            return lift_pixels(frame.depth, frame.K, uv) if len(uv) else np.zeros((0, 3))
+        return foreground_centres(frame.depth, frame.K, mask, self.num_centers, rng)
+
+    def detect(self, frame: RGBDFrame, mask: np.ndarray | None = None,
+               centers: np.ndarray | None = None) -> GraspSet:
+        """Grasps (camera frame, sorted by score) in ``frame``; ``centers`` (M, 3) camera points override the
+        sampling (target-oriented grasping). An image without valid depth gives an empty set."""
+        t0 = time.perf_counter()
+        if not np.isfinite(frame.depth).all():
+            raise ValueError("depth image holds NaN or inf; use 0 for pixels without a reading")
+        if mask is not None and np.asarray(mask).shape != frame.depth.shape:
+            raise ValueError(f"mask shape {np.asarray(mask).shape} != depth shape {frame.depth.shape}")
+        c = self.centres(frame, mask) if centers is None else np.asarray(centers, dtype=float).reshape(-1, 3)
+        if len(c) == 0 or not (frame.depth > 0).any():
+            self.last_timing = {"patches_s": time.perf_counter() - t0, "network_s": 0.0, "decode_s": 0.0}
+            return GraspSet.empty("camera")
+        if (c[:, 2] <= 0).any():
+            raise ValueError("patch centres must lie in front of the camera (z > 0)")
+        src = source_map(frame.rgb, frame.depth, frame.K)
+        w = self.gripper.w_ref
+        ct = torch.from_numpy(c).float()
+        x = extract_patches(src, frame.K, ct, w, self.patch_size, adaptive=self.adaptive,
+                            fixed_side_px=self.fixed_side_px)
+        if not self.normalise:
+            x[:, 3:] *= w / self.trained_w_ref
+        t1 = time.perf_counter()
+        out = self._forward(x.to(self.device))
+        out = {k: v.cpu() for k, v in out.items()}
+        t2 = time.perf_counter()
+        g = decode(out, ct, w if self.normalise else self.trained_w_ref, self.gamma, self.beta, self.gripper,
+                   self.top_k)
+        if self.collision_check and len(g):
+            ok = collision_free(g, frame.points_camera(), self.gripper)
+            g = g[np.nonzero(ok)[0]]
+        g = g.sorted()
+        if self.nms and len(g):
+            g = g.nms()
+        if self.max_grasps is not None:
+            g = g[np.arange(min(len(g), self.max_grasps))]
+        t3 = time.perf_counter()
+        self.last_timing = {"patches_s": t1 - t0, "network_s": t2 - t1, "decode_s": t3 - t2}
+        return g
