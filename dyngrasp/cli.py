@@ -29,6 +29,7 @@ from .bench import (
     run_episodes,
     run_sweep,
 )
+from .evaluation.ap import DETECTORS
 
 __all__ = ["main", "format_report", "format_sweep", "format_ap"]
 
@@ -143,7 +144,7 @@ def build_parser() -> argparse.ArgumentParser:
     lbb.add_argument("--workers", type=_positive_int, default=2, help="worker processes (default 2)")
     lbb.add_argument("--no-progress", action="store_true", help="no progress bar")
     ap = sub.add_parser("eval-ap", help="GraspNet-style AP of a grasp detector on the cached RGB-D test scenes")
-    ap.add_argument("--detector", required=True, choices=["oracle", "random", "heuristic"], help="detector")
+    ap.add_argument("--detector", required=True, choices=list(DETECTORS), help="detector")
     ap.add_argument("--split", default="seen", choices=["seen", "similar", "novel", "all"], help="test split")
     ap.add_argument("--scenes", type=_positive_int, default=30, help="scenes per split (default 30, 4 views each)")
     ap.add_argument("--seed", type=int, default=0, help="detector seed (random, heuristic)")
@@ -237,8 +238,15 @@ def _eval_ap(args: argparse.Namespace) -> int:
 
     t0 = time.perf_counter()
     with _stdout_to_stderr():  # PyBullet's banner
-        det = make_detector(args.detector, seed=args.seed)
-        res = eval_split(det, args.split, scenes=args.scenes, progress=not args.no_progress)
+        opts = {k: v for k, v in (("checkpoint", args.checkpoint), ("patch_size", args.patch_size),
+                                  ("backend", args.backend)) if v is not None}
+        if opts and args.detector != "rngnet":
+            raise BenchError(f"--{next(iter(opts)).replace('_', '-')} applies to --detector rngnet only")
+        if args.depth_noise < 0:
+            raise BenchError(f"--depth-noise must be >= 0, got {args.depth_noise}")
+        det = make_detector(args.detector, seed=args.seed, options=opts)
+        res = eval_split(det, args.split, scenes=args.scenes, progress=not args.no_progress,
+                         depth_noise=args.depth_noise)
     res["detector"] = args.detector
     if args.split == "all":
         res["per_split"] = []

@@ -61,7 +61,7 @@ FINGER_WIDTH = 0.01  # m
 DEPTH_BASE = 0.02  # m, palm plate starts this far behind t
 TABLE_SIZE = (1.0, 1.0, 0.05)  # m, slab below the table plane
 TABLE_GRID = 0.008  # m
-DETECTORS = ("oracle", "random", "heuristic")
+DETECTORS = ("oracle", "random", "heuristic", "rngnet")
 
 
 # ---------------------------------------------------------------------- scene geometry
@@ -275,12 +275,24 @@ def scene_frame(scene: dict[str, Any], view: int) -> RGBDFrame:
     return RGBDFrame(scene["rgb"][view], scene["depth"][view], scene["K"][view], scene["T_world_cam"][view])
 
 
+def noisy_frame(frame: RGBDFrame, sigma: float, seed: int) -> RGBDFrame:
+    """``frame`` with Gaussian depth noise of ``sigma`` m on its valid pixels (seeded; 0 stays 0)."""
+    if sigma <= 0:
+        return frame
+    rng = np.random.default_rng(seed)
+    d = frame.depth.astype(np.float32)
+    valid = d > 0
+    d = np.where(valid, d + rng.normal(0.0, sigma, d.shape).astype(np.float32), 0.0)
+    return RGBDFrame(frame.rgb, np.maximum(d, 0.0).astype(np.float32), frame.K, frame.T_world_cam, frame.stamp)
+
+
 def eval_scene(detector: Any, scene: dict[str, Any], views: Sequence[int] | None = None,
-               pads: bool = False) -> tuple[np.ndarray, float]:
+               pads: bool = False, depth_noise: float = 0.0) -> tuple[np.ndarray, float]:
     """Accuracy arrays (V, 50, 6) of ``detector`` on the views of one scene and the seconds spent in ``detect``.
 
     A detector with ``set_scene`` (the oracle) is given the scene's ground-truth object poses
-    ``{object index: (catalogue name, T_world_obj 4x4)}`` before each view."""
+    ``{object index: (catalogue name, T_world_obj 4x4)}`` before each view. depth_noise: sigma (m) of
+    Gaussian noise added to the depth the detector sees (seeded by scene seed and view)."""
     views = range(len(scene["T_world_cam"])) if views is None else views
     out, t_det = [], 0.0
     for v in views:
@@ -288,7 +300,7 @@ def eval_scene(detector: Any, scene: dict[str, Any], views: Sequence[int] | None
             detector.set_scene({i: (str(n), np.asarray(T)) for i, (n, T) in
                                 enumerate(zip(scene["object_catalogue"], scene["T_world_obj"]))})
         t0 = time.perf_counter()
-        grasps = detector.detect(scene_frame(scene, v))
+        grasps = detector.detect(noisy_frame(scene_frame(scene, v), depth_noise, int(scene["seed"]) * 16 + v))
         t_det += time.perf_counter() - t0
         if grasps.frame != "camera":
             raise ValueError(f"{type(detector).__name__}.detect returned frame={grasps.frame!r}; expected 'camera'")
@@ -296,8 +308,9 @@ def eval_scene(detector: Any, scene: dict[str, Any], views: Sequence[int] | None
     return np.stack(out) if out else np.zeros((0, TOP_K, len(MU_LIST))), t_det
 
 
-def make_detector(name: str, seed: int = 0) -> Any:
-    """A detector by name: ``oracle``, ``random`` or ``heuristic`` (imported lazily)."""
+def make_detector(name: str, seed: int = 0, options: dict[str, Any] | None = None) -> Any:
+    """A detector by name: ``oracle``, ``random``, ``heuristic`` or ``rngnet`` (imported lazily); ``options``
+    are keyword arguments of the RNGNet detector (checkpoint, patch_size, backend, ...)."""
     if name == "oracle":
         from ..detection.oracle import OracleDetector
 
@@ -310,11 +323,16 @@ def make_detector(name: str, seed: int = 0) -> Any:
         from ..detection.heuristic import HeuristicDetector
 
         return HeuristicDetector(seed=seed)
+    if name == "rngnet":
+        from ..rngnet.detector import RNGNetDetector
+
+        return RNGNetDetector(seed=seed, **(options or {}))
     raise ValueError(f"unknown detector {name!r}; expected one of {', '.join(DETECTORS)}")
 
 
 def eval_split(detector: Any, split: str, scenes: int = 30, *, views: int = 4, root: str | None = None,
-               width: int = 640, height: int = 360, pads: bool = False, progress: bool = True) -> dict[str, Any]:
+               width: int = 640, height: int = 360, pads: bool = False, progress: bool = True,
+               depth_noise: float = 0.0) -> dict[str, Any]:
     """GraspNet-style AP of ``detector`` (an object with ``detect`` or a name, see :func:`make_detector`)
     on the first ``scenes`` test scenes of ``split`` (``seen``/``similar``/``novel``, or ``all`` = the
     three together). Scenes are built and cached on demand (:class:`envs.datasets.TestSet`).
@@ -339,7 +357,7 @@ def eval_split(detector: Any, split: str, scenes: int = 30, *, views: int = 4, r
                dynamic_ncols=True)
     for s, i in bar:
         scene = sets[s][i]
-        acc, td = eval_scene(det, scene, pads=pads)
+        acc, td = eval_scene(det, scene, pads=pads, depth_noise=depth_noise)
         t_det += td
         accs.append(acc)
         summ = summarize_accuracy(acc)
@@ -350,6 +368,6 @@ def eval_split(detector: Any, split: str, scenes: int = 30, *, views: int = 4, r
     summ = summarize_accuracy(allacc)
     return {"detector": name, "split": split, "scenes": len(jobs), "images": int(len(allacc)),
             "AP": summ["AP"], "AP0.8": summ["AP0.8"], "AP0.4": summ["AP0.4"], "AP_mu": summ["AP_mu"],
-            "views": views, "resolution": [width, height], "pads": pads,
+            "views": views, "resolution": [width, height], "pads": pads, "depth_noise": depth_noise,
             "testset": {s: sets[s].fingerprint for s in splits}, "per_scene": per_scene,
             "wall_time_s": time.perf_counter() - t0, "detect_time_s": t_det}
