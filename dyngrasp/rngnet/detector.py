@@ -150,7 +150,7 @@ class RNGNetDetector:
         if mode == "uniform":
             uv = uniform_centres(frame.depth, mask, self.num_centers, rng)
             return lift_pixels(frame.depth, frame.K, uv) if len(uv) else np.zeros((0, 3))
-        return foreground_centres(frame.depth, frame.K, mask, self.num_centers, rng)
+        return foreground_centres(frame.depth, frame.K, mask, self.num_centers, rng, self.gripper.w_ref)
 
     def detect(self, frame: RGBDFrame, mask: np.ndarray | None = None,
                centers: np.ndarray | None = None) -> GraspSet:
@@ -181,11 +181,11 @@ class RNGNetDetector:
         g = decode(out, ct, w if self.normalise else self.trained_w_ref, self.gamma, self.beta, self.gripper,
                    self.top_k)
         if self.collision_check and len(g):
-            ok = collision_free(g, frame.points_camera(), self.gripper)
+            ok = collision_free(g, frame.points_camera(), self.gripper, voxel=w / 12.0)
             g = g[np.nonzero(ok)[0]]
         g = g.sorted()
         if self.nms and len(g):
-            g = g.nms()
+            g = g.nms(translation_thresh=0.5 * w)  # 3 cm at w_ref 0.06 m: scales with the gripper
         if self.max_grasps is not None:
             g = g[np.arange(min(len(g), self.max_grasps))]
         t3 = time.perf_counter()

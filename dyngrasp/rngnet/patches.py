@@ -148,9 +148,12 @@ def fps(points: np.ndarray, n: int, rng: np.random.Generator) -> np.ndarray:
 
 
 def foreground_centres(depth: np.ndarray, K: np.ndarray, mask: np.ndarray | None, n: int,
-                       rng: np.random.Generator, plane_thresh: float = 0.008, voxel: float = 0.005) -> np.ndarray:
+                       rng: np.random.Generator, scale: float = 0.06) -> np.ndarray:
     """(n', 3) camera points: farthest-point samples of the foreground (inside ``mask`` if given, and off the
-    dominant support plane, found by RANSAC)."""
+    dominant support plane, found by RANSAC). ``scale`` (m, the gripper's w_ref) sets the voxel (scale / 12),
+    the plane inlier distance (scale / 12) and the foreground margin (scale / 7.5), so a scene scaled with
+    its gripper gives the same (scaled) centres."""
+    voxel, plane_thresh = scale / 12.0, scale / 7.5
     ok = depth > 0
     if mask is not None:
         ok &= np.asarray(mask, dtype=bool)
@@ -160,7 +163,7 @@ def foreground_centres(depth: np.ndarray, K: np.ndarray, mask: np.ndarray | None
     z = depth[vs, us].astype(float)
     pts = np.stack([(us - K[0, 2]) / K[0, 0] * z, (vs - K[1, 2]) / K[1, 1] * z, z], axis=1)
     pts = _voxel_down(pts, voxel)
-    plane = dominant_plane(pts, rng, 0.005)
+    plane = dominant_plane(pts, rng, scale / 12.0)
     if plane is not None:
         fg = pts[pts @ plane[0] + plane[1] > plane_thresh]
         pts = fg if len(fg) else pts

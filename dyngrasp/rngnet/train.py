@@ -53,6 +53,7 @@ class TrainConfig:
     threads: int = 2
     bf16: bool = False
     max_minutes: float | None = None
+    reload_every: int = 250
     model: ModelConfig = field(default_factory=ModelConfig)
     sampler: SamplerConfig = field(default_factory=SamplerConfig)
 
@@ -68,10 +69,14 @@ def save_checkpoint(path: str | Path, model: RNGNet, gamma: torch.Tensor, beta: 
                 "w_ref": PANDA.w_ref, "step": step, "train_config": cfg.to_dict(), **(extra or {})}, path)
 
 
-def _lr(cfg: TrainConfig, step: int) -> float:
+def _lr(cfg: TrainConfig, step: int, minutes: float = 0.0) -> float:
+    """Linear warm-up, then cosine decay to 2 % over the steps or the ``max_minutes`` budget, whichever
+    runs out first."""
     if step < cfg.warmup:
         return cfg.lr * (step + 1) / cfg.warmup
     p = (step - cfg.warmup) / max(cfg.steps - cfg.warmup, 1)
+    if cfg.max_minutes:
+        p = max(p, minutes / cfg.max_minutes)
     return cfg.lr * (0.02 + 0.98 * 0.5 * (1 + np.cos(np.pi * min(p, 1.0))))
 
 
@@ -108,8 +113,9 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True) -> dict
     out = Path(cfg.out_dir)
     out.mkdir(parents=True, exist_ok=True)
     data = load_shards(cfg.data_dir)
+    n_shards = len(list(Path(cfg.data_dir).glob("shard_*.npz")))
     sampler = PatchSampler(data, cfg.sampler, PANDA, seed=cfg.seed)
-    model = RNGNet(cfg.model)
+    model = RNGNet(cfg.model).to(memory_format=torch.channels_last)
     opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     gamma = torch.tensor(initial_anchors(cfg.model.anchors), dtype=torch.float32)
     beta = gamma.clone()
@@ -139,14 +145,20 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True) -> dict
     while step < cfg.steps:
         if cfg.max_minutes is not None and (time.perf_counter() - t_start) / 60.0 > cfg.max_minutes:
             break
+        if cfg.reload_every and step % cfg.reload_every == 0 and \
+                len(list(Path(cfg.data_dir).glob("shard_*.npz"))) > n_shards:
+            n_shards = len(list(Path(cfg.data_dir).glob("shard_*.npz")))
+            rng, gen = sampler.rng, sampler.gen
+            sampler = PatchSampler(load_shards(cfg.data_dir), cfg.sampler, PANDA, seed=cfg.seed)
+            sampler.rng, sampler.gen = rng, gen
         x, labels = sampler.batch(cfg.images, cfg.per_image)
         if step < cfg.shift_steps and labels.valid.any():
             _, g_ang, b_ang = rngnet_angles(labels.rotations[labels.valid].numpy())
             shift_buf.append(np.stack([g_ang, b_ang]))
         for grp in opt.param_groups:
-            grp["lr"] = _lr(cfg, step)
+            grp["lr"] = _lr(cfg, step, (time.perf_counter() - t_start) / 60.0)
         with torch.autocast("cpu", dtype=torch.bfloat16, enabled=cfg.bf16):
-            outs = model(x)
+            outs = model(x.contiguous(memory_format=torch.channels_last))
         loss, logs = rngnet_loss({k: v.float() for k, v in outs.items()}, labels, gamma, beta)
         opt.zero_grad(set_to_none=True)
         loss.backward()
@@ -167,8 +179,8 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True) -> dict
             mean = {k: float(np.mean([w[k] for w in window])) for k in window[0]}
             window.clear()
             with open(log_path, "a", newline="") as f:
-                csv.DictWriter(f, fields).writerow({"step": step, "lr": _lr(cfg, step - 1), **mean, "shift": shift_err,
-                                                    "elapsed_s": time.perf_counter() - t_start})
+                csv.DictWriter(f, fields).writerow({"step": step, "lr": opt.param_groups[0]["lr"], **mean,
+                                                    "shift": shift_err, "elapsed_s": time.perf_counter() - t_start})
             bar.set_postfix(loss=f"{mean['loss']:.3f}", pos=f"{mean['anchor_pos_rate']:.3f}")
         bar.update(1)
         if step % cfg.ckpt_every == 0 or step == cfg.steps:
@@ -183,5 +195,6 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True) -> dict
     save_checkpoint(out / "model.pt", model, gamma, beta, cfg, step, {"elapsed_s": el})
     plot_log(log_path, out / "loss.png")
     n = step * cfg.images * cfg.per_image
-    return {"steps": step, "wall_s": el, "patches": n, "patches_per_s": n / el if el > 0 else 0.0,
-            "gamma": gamma.tolist(), "beta": beta.tolist(), "out_dir": str(out)}
+    return {"steps": step, "wall_s": el, "patches": n, "images": sampler.n_images,
+            "patches_per_s": n / el if el > 0 else 0.0, "gamma": gamma.tolist(), "beta": beta.tolist(),
+            "out_dir": str(out)}

@@ -1,0 +1,214 @@
+"""RNGNet: anchors, NGS patch properties, targets, detector errors, scale equivariance, training smoke run."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from dyngrasp.geometry import RGBDFrame
+from dyngrasp.grasps import GraspSet, rngnet_angles, rngnet_rotation
+from dyngrasp.grippers import PANDA
+from dyngrasp.rngnet.anchors import (
+    anchor_grid,
+    decode_theta,
+    encode_theta,
+    initial_anchors,
+    rotation_matrices,
+    shift_anchors,
+)
+from dyngrasp.rngnet.detector import CheckpointError, RNGNetDetector, load_checkpoint
+from dyngrasp.rngnet.model import ModelConfig, RNGNet
+from dyngrasp.rngnet.patches import extract_patches, lift_pixels, source_map
+from dyngrasp.rngnet.sampler import pad_labels
+from dyngrasp.rngnet.targets import anchor_labels, rngnet_loss, theta_targets
+from dyngrasp.rngnet.train import TrainConfig, save_checkpoint, train
+
+K = np.array([[386.0, 0.0, 320.0], [0.0, 386.0, 180.0], [0.0, 0.0, 1.0]])
+
+
+def _scene(shift_px: int = 0, scale: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
+    """A table plane at 0.7 m with a 6 x 6 cm box top 5 cm above it (depth, rgb)."""
+    depth = np.full((360, 640), 0.7, np.float32)
+    u0, v0 = 300 + shift_px, 170
+    half = int(round(0.03 * 386 / 0.65))
+    depth[v0 - half:v0 + half, u0 - half:u0 + half] = 0.65
+    rgb = np.zeros((360, 640, 3), np.uint8)
+    rgb[depth < 0.7] = (200, 40, 40)
+    return depth * np.float32(scale), rgb
+
+
+def _tiny_checkpoint(path, seed: int = 0) -> None:
+    torch.manual_seed(seed)
+    model = RNGNet(ModelConfig(width=8, embed=32)).eval()
+    g = torch.tensor(initial_anchors(), dtype=torch.float32)
+    save_checkpoint(path, model, g, g.clone(), TrainConfig("d", "o"), step=0)
+
+
+def test_theta_bins_round_trip_and_rotation_convention():
+    theta = torch.tensor([-1.5, -0.3, 0.0, 0.7, 1.5])
+    k, off = encode_theta(theta)
+    assert torch.allclose(decode_theta(k, off), theta, atol=1e-6)
+    assert k.min() >= 0 and k.max() <= 5
+    t, g, b = np.array([0.4, -1.0]), np.array([0.3, -0.2]), np.array([-0.5, 0.6])
+    R = rotation_matrices(torch.tensor(t), torch.tensor(g), torch.tensor(b)).numpy()
+    np.testing.assert_allclose(R, rngnet_rotation(t, g, b), atol=1e-9)
+    tt, gg, bb = rngnet_angles(R)
+    np.testing.assert_allclose(np.stack([tt, gg, bb]), np.stack([t, g, b]), atol=1e-6)
+
+
+def test_anchor_shift_moves_toward_the_labels_and_cell_order():
+    a = initial_anchors()
+    vals = np.full(500, 0.5)  # every label at +0.5 rad: the anchor bin holding 0.318 moves toward it
+    new, err = shift_anchors(vals, a)
+    assert err > 0
+    j = np.argmin(np.abs(a - 0.5 / (np.pi / 2)))
+    assert abs(new[j] - 0.318) < abs(a[j] - 0.318)
+    g, b = anchor_grid(torch.tensor(a), torch.tensor(a))
+    assert g[1] == pytest.approx(a[1] * np.pi / 2) and b[7] == pytest.approx(a[1] * np.pi / 2)  # k = i_g + 7 i_b
+
+
+def _box_scene(x0: float, y0: float) -> np.ndarray:
+    """Ray-cast depth of an infinite table at z = 0.7 m and a 6 x 6 cm box top at z = 0.65 m centred at (x0, y0)."""
+    u = (np.arange(640)[None, :] - K[0, 2]) / K[0, 0]
+    v = (np.arange(360)[:, None] - K[1, 2]) / K[1, 1]
+    on_top = (np.abs(u * 0.65 - x0) < 0.03) & (np.abs(v * 0.65 - y0) < 0.03)
+    return np.where(on_top, 0.65, 0.7).astype(np.float32)
+
+
+def test_ngs_patch_is_translation_invariant():
+    """Moving the object 5 cm sideways (a 3-D translation, rendered again) leaves its normalised patch unchanged
+    up to pixel sampling."""
+    rgb = np.zeros((360, 640, 3), np.uint8)
+    patches = []
+    for x0 in (-0.02, 0.03):
+        d = _box_scene(x0, 0.01)
+        c = torch.tensor([[x0, 0.01, 0.65]]).float()
+        patches.append(extract_patches(source_map(rgb, d, K), K, c, 0.06, 32)[0, 3:])
+    diff = (patches[0] - patches[1]).abs()
+    top = (patches[0][2].abs() < 1e-6) & (patches[1][2].abs() < 1e-6)  # both on the box top (z rel = 0)
+    assert top.sum() > 50
+    assert float(diff[:, top].max()) < 0.02  # the object itself: equal up to pixel sampling (1 mm)
+    # the table behind it is seen from a slightly different angle: parallax 5 cm x 5 cm / 0.65 m = 3.8 mm
+    assert float(diff.max()) < (0.05 * 0.05 / 0.65 + 0.002) / 0.06
+    # while the raw camera coordinates of the two patches differ by the 5 cm translation
+    assert float((patches[0][0] * 0.06 + -0.02 - (patches[1][0] * 0.06 + 0.03)).abs().median()) > 0.04
+
+
+def test_ngs_patch_is_scale_invariant_with_w_ref():
+    d, rgb = _scene()
+    d2, _ = _scene(scale=2.0)
+    c = torch.tensor(lift_pixels(d, K, [[300, 170], [200, 100]])).float()
+    p = extract_patches(source_map(rgb, d, K), K, c, 0.06, 32)
+    p2 = extract_patches(source_map(rgb, d2, K), K, 2 * c, 0.12, 32)
+    assert (p - p2).abs().max() < 1e-5
+    corner = p[1, 3:, 0, 0]  # centre on the table: the corner lies at the same depth
+    assert corner[:2].abs().max() == pytest.approx(0.5 * 10 / 3, abs=0.05)  # patch side = (10/3) w_ref
+
+
+def test_anchor_label_positive_at_matching_cell_and_theta_targets():
+    a = torch.tensor(initial_anchors(), dtype=torch.float32)
+    g, b = anchor_grid(a, a)
+    cell = 3 + 7 * 2
+    theta = torch.tensor([0.2])
+    R = rotation_matrices(theta, g[cell:cell + 1], b[cell:cell + 1]).numpy()
+    labels = pad_labels([(np.array([[0.1, -0.2, 0.3]]), R, np.array([0.0]))], 8)
+    pos, off = anchor_labels(theta, a, a, labels)
+    assert pos[0, cell] and pos.sum() == 1
+    np.testing.assert_allclose(off[0, cell].numpy(), [0.1, -0.2, 0.3], atol=1e-6)
+    tt = theta_targets(labels)
+    assert tt["mask"].sum() == 1 and tt["cls"].max() == pytest.approx(2 / (1 + np.exp(-1.0)) - 1)
+    # the gripper symmetry: the flipped twin of the label is the same grasp
+    twin = R @ np.diag([1.0, -1.0, -1.0])
+    labels2 = pad_labels([(np.array([[0.1, -0.2, 0.3]]), twin, np.array([0.0]))], 8)
+    assert anchor_labels(theta, a, a, labels2)[0][0, cell]
+
+
+def test_loss_is_finite_and_backpropagates():
+    model = RNGNet(ModelConfig(width=8, embed=32))
+    x = torch.randn(4, 6, 16, 16)
+    a = torch.tensor(initial_anchors(), dtype=torch.float32)
+    labels = pad_labels([(np.zeros((2, 3)), np.tile(np.eye(3), (2, 1, 1)), np.zeros(2))] + [
+        (np.zeros((0, 3)), np.zeros((0, 3, 3)), np.zeros(0))] * 3, 4)
+    loss, logs = rngnet_loss(model(x), labels, a, a)
+    assert torch.isfinite(loss)
+    loss.backward()
+    assert all(np.isfinite(v) for v in logs.values())
+
+
+def test_checkpoint_errors(tmp_path):
+    with pytest.raises(CheckpointError, match="not found"):
+        RNGNetDetector(checkpoint=tmp_path / "missing.pt")
+    bad = tmp_path / "bad.pt"
+    _tiny_checkpoint(bad)
+    ck = torch.load(bad, weights_only=False)
+    ck["model"]["stem.0.weight"] = torch.zeros(3, 3, 5, 5)
+    torch.save(ck, bad)
+    with pytest.raises(CheckpointError, match="shape mismatch: stem.0.weight"):
+        load_checkpoint(bad)
+    (tmp_path / "junk.pt").write_bytes(b"not a checkpoint")
+    with pytest.raises(CheckpointError, match="cannot read"):
+        load_checkpoint(tmp_path / "junk.pt")
+
+
+def test_detector_bad_input_and_empty_frame(tmp_path):
+    path = tmp_path / "m.pt"
+    _tiny_checkpoint(path)
+    det = RNGNetDetector(checkpoint=path, num_centers=8, patch_size=16)
+    d, rgb = _scene()
+    with pytest.raises(ValueError, match="NaN"):
+        det.detect(RGBDFrame(rgb, np.where(d > 0.68, np.nan, d).astype(np.float32), K, np.eye(4)))
+    empty = det.detect(RGBDFrame(rgb, np.zeros_like(d), K, np.eye(4)))
+    assert isinstance(empty, GraspSet) and len(empty) == 0
+    with pytest.raises(ValueError, match="center_mode"):
+        RNGNetDetector(checkpoint=path, center_mode="heatmap")
+    g = det.detect(RGBDFrame(rgb, d, K, np.eye(4)))
+    assert g.frame == "camera" and np.isfinite(g.scores).all() and (g.widths <= PANDA.max_width + 1e-9).all()
+
+
+def test_scaled_gripper_on_scaled_scene_finds_scaled_grasps(tmp_path):
+    path = tmp_path / "m.pt"
+    _tiny_checkpoint(path, seed=3)
+    d, rgb = _scene()
+    d2, _ = _scene(scale=2.0)
+    kw = dict(checkpoint=path, num_centers=16, patch_size=16, collision_check=False, max_grasps=None)
+    g1 = RNGNetDetector(gripper=PANDA, **kw).detect(RGBDFrame(rgb, d, K, np.eye(4)))
+    big = PANDA.scaled(2.0)
+    assert big.max_width == pytest.approx(0.16)
+    g2 = RNGNetDetector(gripper=big, **kw).detect(RGBDFrame(rgb, d2, K, np.eye(4)))
+    assert len(g1) > 0 and len(g1) == len(g2)
+    np.testing.assert_allclose(g2.translations, 2 * g1.translations, atol=1e-4)
+    np.testing.assert_allclose(g2.widths, 2 * g1.widths, atol=1e-4)
+    np.testing.assert_allclose(g2.rotations, g1.rotations, atol=1e-4)
+    np.testing.assert_allclose(g2.scores, g1.scores, atol=1e-4)
+
+
+def _fake_dataset(folder) -> None:
+    rng = np.random.default_rng(0)
+    d, rgb = _scene()
+    n = 3
+    t = np.tile(lift_pixels(d, K, [[300, 170]]), (n, 1)).astype(np.float32) + rng.normal(0, 0.005, (n, 3))
+    R = rngnet_rotation(rng.uniform(-1, 1, n), np.zeros(n), np.zeros(n)).astype(np.float32)
+    np.savez_compressed(folder / "shard_0000.npz", rgb=rgb[None], depth=d[None].astype(np.float16), K=K[None],
+                        grasp_t=t.astype(np.float32), grasp_R=R, grasp_w=np.full(n, 0.05, np.float32),
+                        grasp_score=np.ones(n, np.float32), grasp_image=np.zeros(n, np.int32),
+                        cand_uv=np.array([[300, 170], [100, 50]], np.int16), cand_image=np.zeros(2, np.int32),
+                        cand_kind=np.array([2, 0], np.int8))
+
+
+def test_training_smoke_run_checkpoints_and_resumes(tmp_path):
+    _fake_dataset(tmp_path)
+    from dyngrasp.rngnet.sampler import SamplerConfig
+
+    cfg = TrainConfig(str(tmp_path), str(tmp_path / "run"), steps=4, images=1, per_image=4, warmup=1, ckpt_every=2,
+                      log_every=2, shift_steps=3, shift_every=2, threads=1, model=ModelConfig(width=8, embed=32),
+                      sampler=SamplerConfig(patch_size=16))
+    res = train(cfg, progress=False)
+    assert res["steps"] == 4 and (tmp_path / "run" / "model.pt").exists() and (tmp_path / "run" / "loss.png").exists()
+    cfg.steps = 6
+    res2 = train(cfg, resume=True, progress=False)
+    assert res2["steps"] == 6
+    rows = (tmp_path / "run" / "log.csv").read_text().strip().splitlines()
+    assert len(rows) == 1 + 3  # header + steps 2, 4, 6
+    net, ck = load_checkpoint(tmp_path / "run" / "model.pt")
+    assert ck["step"] == 6 and len(ck["gamma"]) == 7
