@@ -61,7 +61,7 @@ FINGER_WIDTH = 0.01  # m
 DEPTH_BASE = 0.02  # m, palm plate starts this far behind t
 TABLE_SIZE = (1.0, 1.0, 0.05)  # m, slab below the table plane
 TABLE_GRID = 0.008  # m
-DETECTORS = ("oracle", "random", "heuristic", "rngnet")
+DETECTORS = ("oracle", "random", "heuristic", "rngnet", "cgn")
 
 
 # ---------------------------------------------------------------------- scene geometry
@@ -309,8 +309,9 @@ def eval_scene(detector: Any, scene: dict[str, Any], views: Sequence[int] | None
 
 
 def make_detector(name: str, seed: int = 0, options: dict[str, Any] | None = None) -> Any:
-    """A detector by name: ``oracle``, ``random``, ``heuristic`` or ``rngnet`` (imported lazily); ``options``
-    are keyword arguments of the RNGNet detector (checkpoint, patch_size, backend, ...)."""
+    """A detector by name: ``oracle``, ``random``, ``heuristic``, ``rngnet`` or ``cgn`` (imported lazily);
+    ``options`` are keyword arguments of the RNGNet detector (checkpoint, patch_size, backend, ...) or of
+    :class:`~dyngrasp.detection.cgn.CGNDetector` (which needs the optional extra ``cgn``)."""
     if name == "oracle":
         from ..detection.oracle import OracleDetector
 
@@ -327,6 +328,10 @@ def make_detector(name: str, seed: int = 0, options: dict[str, Any] | None = Non
         from ..rngnet.detector import RNGNetDetector
 
         return RNGNetDetector(seed=seed, **(options or {}))
+    if name == "cgn":
+        from ..detection.cgn import CGNDetector
+
+        return CGNDetector(seed=seed, **(options or {}))
     raise ValueError(f"unknown detector {name!r}; expected one of {', '.join(DETECTORS)}")
 
 
