@@ -23,10 +23,70 @@ from .model import ModelConfig, RNGNet
 from .patches import extract_patches, foreground_centres, lift_pixels, source_map, uniform_centres
 from .train import CHECKPOINT_FORMAT
 
-__all__ = ["RNGNetDetector", "default_checkpoint", "load_checkpoint", "CheckpointError"]
+__all__ = ["RNGNetDetector", "default_checkpoint", "load_checkpoint", "CheckpointError", "make_forward", "BACKENDS"]
 
 CENTER_MODES = ("auto", "uniform", "fps")
-BACKENDS = ("eager", "bf16", "torchscript", "torchscript-bf16")
+BACKENDS = ("eager", "channels-last", "bf16", "torchscript", "torchscript-bf16", "onnx")
+OUTPUTS = ("theta_logits", "theta_offsets", "log_widths", "anchor_logits", "anchor_offsets")
+
+
+class _Flat(torch.nn.Module):
+    """RNGNet with a tuple output (for TorchScript and ONNX export)."""
+
+    def __init__(self, net: RNGNet) -> None:
+        super().__init__()
+        self.net = net
+
+    def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+        o = self.net(x)
+        return o["theta_logits"], o["theta_offsets"], o["log_widths"], o["anchor_logits"], o["anchor_offsets"]
+
+
+def make_forward(net: RNGNet, backend: str, patch_size: int = 32):
+    """A function patches (N, 6, S, S) -> the decoder's outputs (float32 dict), for one inference backend:
+    ``eager`` (fp32), ``channels-last`` (fp32, NHWC), ``bf16`` (channels-last, bfloat16 autocast),
+    ``torchscript`` / ``torchscript-bf16`` (traced and frozen), ``onnx`` (ONNX Runtime, fp32, 2 threads)."""
+    if backend not in BACKENDS:
+        raise ValueError(f"backend must be one of {', '.join(BACKENDS)}, got {backend!r}")
+    net = net.eval()
+    flat = _Flat(net).eval()
+    example = torch.zeros(8, 6, patch_size, patch_size)
+    if backend == "onnx":
+        import io
+
+        try:
+            import onnxruntime as ort
+        except ImportError as e:
+            raise ValueError("backend 'onnx' needs onnxruntime: pip install 'dyngrasp[speed]'") from e
+        buf = io.BytesIO()
+        torch.onnx.export(flat, example, buf, input_names=["patches"], output_names=list(OUTPUTS),
+                          dynamic_axes={"patches": {0: "n"}, **{k: {0: "n"} for k in OUTPUTS}}, dynamo=False)
+        opts = ort.SessionOptions()
+        opts.intra_op_num_threads = max(torch.get_num_threads(), 1)
+        sess = ort.InferenceSession(buf.getvalue(), opts, providers=["CPUExecutionProvider"])
+
+        def fwd_onnx(x: torch.Tensor) -> dict[str, torch.Tensor]:
+            res = sess.run(None, {"patches": x.numpy()})
+            return {k: torch.from_numpy(v) for k, v in zip(OUTPUTS, res)}
+
+        return fwd_onnx
+    bf16 = backend in ("bf16", "torchscript-bf16")
+    cl = backend != "eager"
+    module: torch.nn.Module = flat.to(memory_format=torch.channels_last) if cl else flat
+    if backend.startswith("torchscript"):
+        with torch.inference_mode(), torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
+            ex = example.contiguous(memory_format=torch.channels_last)
+            module = torch.jit.freeze(torch.jit.trace(module, ex, check_trace=False))
+            module(ex)
+
+    def fwd(x: torch.Tensor) -> dict[str, torch.Tensor]:
+        if cl:
+            x = x.contiguous(memory_format=torch.channels_last)
+        with torch.inference_mode(), torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
+            res = module(x)
+        return {k: v.float() for k, v in zip(OUTPUTS, res)}
+
+    return fwd
 
 
 class CheckpointError(RuntimeError):
@@ -88,7 +148,7 @@ class RNGNetDetector:
     patch_size: S (None: the size the checkpoint was trained at). center_mode: ``auto`` (uniform inside
     ``mask`` when given, else farthest-point samples of the foreground), ``uniform`` or ``fps``. top_k: anchor
     cells decoded per patch. collision_check: drop grasps whose fingers or palm hit the observed cloud.
-    backend: ``eager`` (fp32), ``bf16`` (autocast), ``torchscript`` or ``torchscript-bf16``.
+    backend: see :func:`make_forward`.
     """
 
     name = "rngnet"
@@ -99,8 +159,6 @@ class RNGNetDetector:
                  backend: str = "eager", max_grasps: int | None = 300) -> None:
         if center_mode not in CENTER_MODES:
             raise ValueError(f"center_mode must be one of {', '.join(CENTER_MODES)}, got {center_mode!r}")
-        if backend not in BACKENDS:
-            raise ValueError(f"backend must be one of {', '.join(BACKENDS)}, got {backend!r}")
         if num_centers < 1:
             raise ValueError(f"num_centers must be >= 1, got {num_centers}")
         if device != "cpu" and not torch.cuda.is_available():
@@ -128,17 +186,7 @@ class RNGNetDetector:
         self.last_timing: dict[str, float] = {}
 
     def _make_forward(self, backend: str):
-        net = self.net
-        if backend.startswith("torchscript"):
-            net = torch.jit.script(net)
-        bf16 = backend.endswith("bf16")
-
-        def fwd(x: torch.Tensor) -> dict[str, torch.Tensor]:
-            with torch.inference_mode(), torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
-                out = net(x)
-            return {k: v.float() for k, v in out.items()}
-
-        return fwd
+        return make_forward(self.net, backend, self.patch_size)
 
     # ------------------------------------------------------------------ steps
     def centres(self, frame: RGBDFrame, mask: np.ndarray | None = None) -> np.ndarray:

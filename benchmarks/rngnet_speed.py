@@ -1,0 +1,75 @@
+"""Per-frame latency of RNGNetDetector on this CPU, split into patch extraction / network / decode + NMS.
+
+    python benchmarks/rngnet_speed.py [--checkpoint out/run/model.pt] [--repeats 15] [--threads 2] [--out speed.json]
+
+Frame: view 0 of seen test scene 0 (640 x 360). For S in (32, 64) and every backend of
+``dyngrasp.rngnet.detector.BACKENDS``: median over ``--repeats`` runs (after 2 warm-up runs) with 48
+centres, and the network's relative error against eager fp32 on the same patches. All rows are
+measured in one process, so compare them as ratios.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import sys
+
+import torch
+
+
+def main() -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("--checkpoint", default=None)
+    p.add_argument("--repeats", type=int, default=15)
+    p.add_argument("--threads", type=int, default=2)
+    p.add_argument("--sizes", default="32,64")
+    p.add_argument("--backends", default=None, help="comma list (default: all)")
+    p.add_argument("--out", default=None)
+    a = p.parse_args()
+    from dyngrasp.evaluation.ap import scene_frame
+    from dyngrasp.rngnet.detector import BACKENDS, RNGNetDetector
+    from envs.datasets import TestSet
+
+    frame = scene_frame(TestSet("seen", scenes=1)[0], 0)
+    backends = a.backends.split(",") if a.backends else list(BACKENDS)
+    rows = []
+    for size in (int(s) for s in a.sizes.split(",")):
+        ref = None
+        for b in backends:
+            try:
+                det = RNGNetDetector(a.checkpoint, num_centers=48, patch_size=size, backend=b, threads=a.threads)
+            except Exception as e:  # report a backend that cannot be built here and go on
+                rows.append({"S": size, "backend": b, "error": f"{type(e).__name__}: {e}"})
+                print(f"S={size} {b}: failed: {e}", file=sys.stderr)
+                continue
+            for _ in range(2):
+                det.detect(frame)
+            times = []
+            for _ in range(a.repeats):
+                det.detect(frame)
+                times.append(det.last_timing)
+            # network error vs eager on identical patches
+            from dyngrasp.rngnet.patches import extract_patches, source_map
+
+            c = torch.from_numpy(det.centres(frame)).float()
+            x = extract_patches(source_map(frame.rgb, frame.depth, frame.K), frame.K, c, det.gripper.w_ref, size)
+            out = det._forward(x)
+            if ref is None:
+                ref = out
+            err = max(float((out[k] - ref[k]).abs().max() / (ref[k].abs().max() + 1e-6)) for k in out)
+            med = {k: statistics.median(t[k] for t in times) * 1000 for k in times[0]}
+            row = {"S": size, "backend": b, "patches_ms": med["patches_s"], "network_ms": med["network_s"],
+                   "decode_nms_ms": med["decode_s"], "total_ms": sum(med.values()), "rel_err_vs_eager": err}
+            rows.append(row)
+            print(f"S={size:<3} {b:<17} patches {row['patches_ms']:6.1f}  network {row['network_ms']:7.1f}  "
+                  f"decode+nms {row['decode_nms_ms']:6.1f}  total {row['total_ms']:7.1f} ms  "
+                  f"rel.err {err:.1e}", flush=True)
+    if a.out:
+        with open(a.out, "w") as f:
+            json.dump({"threads": a.threads, "repeats": a.repeats, "rows": rows}, f, indent=1)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

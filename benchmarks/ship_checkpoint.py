@@ -1,0 +1,71 @@
+"""Copy a trained RNGNet ``model.pt`` into the package as the shipped checkpoint, with its JSON card.
+
+    python benchmarks/ship_checkpoint.py --run out/rngnet_main --data out/rngnet_data [--ap ap_seen.json ...]
+
+The card records the training data (scenes, images, labels, objects: seen split only), the budget
+(steps, patches, wall time, machine) and, when given, the AP results of ``dyngrasp eval-ap --out``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import sys
+from pathlib import Path
+
+import torch
+
+
+def main() -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("--run", required=True)
+    p.add_argument("--data", required=True)
+    p.add_argument("--ap", nargs="*", default=[])
+    p.add_argument("--dest", default=str(Path(__file__).resolve().parents[1] / "dyngrasp/rngnet/checkpoints"))
+    a = p.parse_args()
+    run, data = Path(a.run), Path(a.data)
+    ck = torch.load(run / "model.pt", map_location="cpu", weights_only=False)
+    meta = json.loads((data / "data.json").read_text())
+    import numpy as np
+
+    images = labels = 0
+    for f in sorted(data.glob("shard_*.npz")):
+        with np.load(f) as d:
+            images += len(d["K"])
+            labels += len(d["grasp_t"])
+    tc = ck["train_config"]
+    card = {
+        "model": "RNGNet (half-width ResNet-18, stride-1 5x5 stem, Point-wise Gates), dyngrasp reimplementation",
+        "parameters": int(sum(v.numel() for k, v in ck["model"].items()
+                              if "running" not in k and "num_batches" not in k)),
+        "gripper": "Franka Panda (0.08 m opening), w_ref = 0.06 m",
+        "patch_size": ck["sampler_config"]["patch_size"],
+        "training_data": {"objects": "seen split only (random_urdfs 000-699 with cached labels)",
+                          "object_count": len(meta.get("pool", [])), "scenes_planned": meta.get("scenes"),
+                          "views_per_scene": meta.get("views"), "images": images, "labels": labels,
+                          "camera_distance_m": meta.get("distance"), "elevation_deg": meta.get("elevation_deg"),
+                          "roll_deg": meta.get("roll_deg"), "max_mu": meta.get("max_mu")},
+        "budget": {"steps": ck["step"], "patches_per_step": tc["images"] * tc["per_image"],
+                   "patches_seen": ck["step"] * tc["images"] * tc["per_image"],
+                   "wall_minutes": round(float(ck.get("elapsed_s", 0.0)) / 60.0, 1), "bf16": tc["bf16"],
+                   "machine": f"{platform.machine()} CPU, 2 cores shared with other jobs, torch {torch.__version__}"},
+        "anchors": {k: [round(float(v), 4) for v in ck[k]] for k in ("gamma", "beta")},
+        "ap": {},
+        "licence": "weights trained by the dyngrasp project on its own synthetic data",
+    }
+    for f in a.ap:
+        r = json.loads(Path(f).read_text())
+        card["ap"][r["split"]] = {k: round(r[k], 2) for k in ("AP", "AP0.8", "AP0.4")} | {"scenes": r["scenes"]}
+    dest = Path(a.dest)
+    dest.mkdir(parents=True, exist_ok=True)
+    slim = {k: v for k, v in ck.items() if k != "optimizer"}
+    torch.save(slim, dest / "rngnet_panda.pt")
+    (dest / "rngnet_panda.json").write_text(json.dumps(card, indent=1) + "\n")
+    size = (dest / "rngnet_panda.pt").stat().st_size / 1e6
+    print(f"wrote {dest / 'rngnet_panda.pt'} ({size:.1f} MB) and rngnet_panda.json")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
