@@ -1,0 +1,57 @@
+"""RNGNet ablations at one shared reduced budget: train each variant, then AP on the first scenes of a split.
+
+    python benchmarks/rngnet_ablations.py --data out/rngnet_data --steps 400 --scenes 5 --split similar \\
+        [--variants none,no-norm,fixed-size,no-scale-aug,no-gate,depth-only] [--out out/ablations.json]
+
+Every variant trains from scratch with the same seed, steps, batch and patch size (runs in
+``out/ablations/<variant>``, resumable); the table reports AP / AP0.8 / AP0.4 (percent).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+
+def main() -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("--data", required=True)
+    p.add_argument("--steps", type=int, default=400)
+    p.add_argument("--scenes", type=int, default=5)
+    p.add_argument("--split", default="similar")
+    p.add_argument("--patch-size", type=int, default=32)
+    p.add_argument("--variants", default="none,no-norm,fixed-size,no-scale-aug,no-gate,depth-only")
+    p.add_argument("--runs", default="out/ablations")
+    p.add_argument("--out", default=None)
+    a = p.parse_args()
+    from dyngrasp.cli_rngnet import _sampler_for
+    from dyngrasp.evaluation.ap import eval_split
+    from dyngrasp.rngnet.detector import RNGNetDetector
+    from dyngrasp.rngnet.train import TrainConfig, train
+
+    rows = []
+    for v in a.variants.split(","):
+        sampler, model = _sampler_for(v, a.patch_size)
+        run = Path(a.runs) / v
+        cfg = TrainConfig(a.data, str(run), steps=a.steps, images=4, per_image=16, bf16=True, warmup=50,
+                          shift_steps=a.steps // 3, shift_every=max(a.steps // 12, 1), ckpt_every=100,
+                          reload_every=0, model=model, sampler=sampler)
+        tr = train(cfg, resume=True, progress=False)
+        det = RNGNetDetector(run / "model.pt", backend="bf16")
+        res = eval_split(det, a.split, scenes=a.scenes, progress=False)
+        row = {"variant": v, "AP": res["AP"], "AP0.8": res["AP0.8"], "AP0.4": res["AP0.4"], "images": res["images"],
+               "train_minutes": tr["wall_s"] / 60.0, "steps": tr["steps"]}
+        rows.append(row)
+        print(f"{v:<13} AP {row['AP']:6.2f}  AP0.8 {row['AP0.8']:6.2f}  AP0.4 {row['AP0.4']:6.2f}  "
+              f"({row['images']} images, {row['steps']} steps, {row['train_minutes']:.1f} min)", flush=True)
+    if a.out:
+        Path(a.out).parent.mkdir(parents=True, exist_ok=True)
+        Path(a.out).write_text(json.dumps({"split": a.split, "scenes": a.scenes, "steps": a.steps, "rows": rows},
+                                          indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
