@@ -22,6 +22,8 @@ def main() -> int:
     p.add_argument("--run", required=True)
     p.add_argument("--data", required=True)
     p.add_argument("--ap", nargs="*", default=[])
+    p.add_argument("--note", default=None, help="free text recorded in the card")
+    p.add_argument("--eval", default=None, help="the detector settings the AP files were measured with")
     p.add_argument("--dest", default=str(Path(__file__).resolve().parents[1] / "dyngrasp/rngnet/checkpoints"))
     a = p.parse_args()
     run, data = Path(a.run), Path(a.data)
@@ -42,7 +44,8 @@ def main() -> int:
         "gripper": "Franka Panda (0.08 m opening), w_ref = 0.06 m",
         "patch_size": ck["sampler_config"]["patch_size"],
         "training_data": {"objects": "seen split only (random_urdfs 000-699 with cached labels)",
-                          "object_count": len(meta.get("pool", [])), "scenes_planned": meta.get("scenes"),
+                          "object_count": len(meta.get("pool", [])),
+                          "scenes": images // max(int(meta.get("views") or 1), 1),
                           "views_per_scene": meta.get("views"), "images": images, "labels": labels,
                           "camera_distance_m": meta.get("distance"), "elevation_deg": meta.get("elevation_deg"),
                           "roll_deg": meta.get("roll_deg"), "max_mu": meta.get("max_mu")},
@@ -51,7 +54,7 @@ def main() -> int:
                    "wall_minutes": round(float(ck.get("elapsed_s", 0.0)) / 60.0, 1), "bf16": tc["bf16"],
                    "machine": f"{platform.machine()} CPU, 2 cores shared with other jobs, torch {torch.__version__}"},
         "anchors": {k: [round(float(v), 4) for v in ck[k]] for k in ("gamma", "beta")},
-        "ap": {},
+        "ap": {}, "ap_settings": a.eval, "note": a.note,
         "licence": "weights trained by the dyngrasp project on its own synthetic data",
     }
     for f in a.ap:

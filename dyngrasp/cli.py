@@ -152,6 +152,8 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--no-progress", action="store_true", help="no progress bar")
     ap.add_argument("--checkpoint", default=None, help="rngnet: model.pt (default: the shipped checkpoint)")
     ap.add_argument("--patch-size", type=_positive_int, default=None, help="rngnet: S (default: the checkpoint's)")
+    ap.add_argument("--num-centers", type=_positive_int, default=None, help="rngnet: patches per frame (default 48)")
+    ap.add_argument("--top-k", type=_positive_int, default=None, help="rngnet: anchor cells per patch (default 10)")
     ap.add_argument("--backend", default=None, help="rngnet: eager | bf16 | torchscript | torchscript-bf16")
     ap.add_argument("--depth-noise", type=float, default=0.0, help="Gaussian depth noise sigma (m) added to the "
                     "test images (robustness)")
@@ -239,7 +241,8 @@ def _eval_ap(args: argparse.Namespace) -> int:
     t0 = time.perf_counter()
     with _stdout_to_stderr():  # PyBullet's banner
         opts = {k: v for k, v in (("checkpoint", args.checkpoint), ("patch_size", args.patch_size),
-                                  ("backend", args.backend)) if v is not None}
+                                  ("backend", args.backend), ("num_centers", args.num_centers),
+                                  ("top_k", args.top_k)) if v is not None}
         if opts and args.detector != "rngnet":
             raise BenchError(f"--{next(iter(opts)).replace('_', '-')} applies to --detector rngnet only")
         if args.depth_noise < 0:

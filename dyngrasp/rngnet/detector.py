@@ -58,9 +58,13 @@ def make_forward(net: RNGNet, backend: str, patch_size: int = 32):
             import onnxruntime as ort
         except ImportError as e:
             raise ValueError("backend 'onnx' needs onnxruntime: pip install 'dyngrasp[speed]'") from e
+        import warnings
+
         buf = io.BytesIO()
-        torch.onnx.export(flat, example, buf, input_names=["patches"], output_names=list(OUTPUTS),
-                          dynamic_axes={"patches": {0: "n"}, **{k: {0: "n"} for k in OUTPUTS}}, dynamo=False)
+        with warnings.catch_warnings():  # the gate's shape test is constant for one patch size
+            warnings.simplefilter("ignore")
+            torch.onnx.export(flat, example, buf, input_names=["patches"], output_names=list(OUTPUTS),
+                              dynamic_axes={"patches": {0: "n"}, **{k: {0: "n"} for k in OUTPUTS}}, dynamo=False)
         opts = ort.SessionOptions()
         opts.intra_op_num_threads = max(torch.get_num_threads(), 1)
         sess = ort.InferenceSession(buf.getvalue(), opts, providers=["CPUExecutionProvider"])
@@ -76,7 +80,11 @@ def make_forward(net: RNGNet, backend: str, patch_size: int = 32):
     if backend.startswith("torchscript"):
         with torch.inference_mode(), torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
             ex = example.contiguous(memory_format=torch.channels_last)
-            module = torch.jit.freeze(torch.jit.trace(module, ex, check_trace=False))
+            import warnings
+
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                module = torch.jit.freeze(torch.jit.trace(module, ex, check_trace=False))
             module(ex)
 
     def fwd(x: torch.Tensor) -> dict[str, torch.Tensor]:
@@ -148,7 +156,8 @@ class RNGNetDetector:
     patch_size: S (None: the size the checkpoint was trained at). center_mode: ``auto`` (uniform inside
     ``mask`` when given, else farthest-point samples of the foreground), ``uniform`` or ``fps``. top_k: anchor
     cells decoded per patch. collision_check: drop grasps whose fingers or palm hit the observed cloud.
-    backend: see :func:`make_forward`.
+    backend: ``auto`` (ONNX Runtime when installed, the fastest fp32-accurate backend measured in
+    BENCHMARKS.md, else channels-last) or one of :func:`make_forward`'s.
     """
 
     name = "rngnet"
@@ -156,7 +165,9 @@ class RNGNetDetector:
     def __init__(self, checkpoint: str | Path | None = None, gripper: GripperSpec = PANDA, device: str = "cpu",
                  num_centers: int = 48, patch_size: int | None = None, center_mode: str = "auto", top_k: int = 10,
                  collision_check: bool = True, nms: bool = True, threads: int | None = 2, seed: int = 0,
-                 backend: str = "eager", max_grasps: int | None = 300) -> None:
+                 backend: str = "auto", max_grasps: int | None = 300) -> None:
+        if backend != "auto" and backend not in BACKENDS:
+            raise ValueError(f"backend must be auto or one of {', '.join(BACKENDS)}, got {backend!r}")
         if center_mode not in CENTER_MODES:
             raise ValueError(f"center_mode must be one of {', '.join(CENTER_MODES)}, got {center_mode!r}")
         if num_centers < 1:
@@ -180,6 +191,10 @@ class RNGNetDetector:
         self.trained_w_ref = float(ck.get("w_ref", PANDA.w_ref))
         self.gripper, self.num_centers, self.center_mode = gripper, int(num_centers), center_mode
         self.top_k, self.collision_check, self.nms, self.seed = int(top_k), collision_check, nms, seed
+        if backend == "auto":
+            import importlib.util
+
+            backend = "onnx" if importlib.util.find_spec("onnxruntime") is not None else "channels-last"
         self.max_grasps, self.backend = max_grasps, backend
         self.checkpoint_info = {k: ck.get(k) for k in ("step", "elapsed_s")}
         self._forward = self._make_forward(backend)

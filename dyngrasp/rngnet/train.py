@@ -109,6 +109,7 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True) -> dict
     from tqdm import tqdm
 
     torch.set_num_threads(cfg.threads)
+    torch.set_flush_denormal(True)  # tiny optimiser moments and gradients are otherwise 10x slower on CPU
     torch.manual_seed(cfg.seed)
     out = Path(cfg.out_dir)
     out.mkdir(parents=True, exist_ok=True)
