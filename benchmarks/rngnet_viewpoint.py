@@ -38,6 +38,8 @@ def main() -> int:
     p.add_argument("--detector", default="rngnet")
     p.add_argument("--checkpoint", default=None)
     p.add_argument("--scenes", type=int, default=10)
+    p.add_argument("--num-centers", type=int, default=128, help="rngnet only")
+    p.add_argument("--top-k", type=int, default=5, help="rngnet only")
     p.add_argument("--distances", default="0.5,0.7,0.9")
     p.add_argument("--cache", default="out/viewpoint")
     p.add_argument("--out", default=None)
@@ -45,7 +47,9 @@ def main() -> int:
     from dyngrasp.evaluation.ap import eval_scene, make_detector, summarize_accuracy
     from envs.datasets import _from_npz, render_clutter_scene, scene_seed
 
-    opts = {"checkpoint": a.checkpoint} if a.checkpoint and a.detector == "rngnet" else {}
+    opts = {"num_centers": a.num_centers, "top_k": a.top_k} if a.detector == "rngnet" else {}
+    if a.checkpoint and a.detector == "rngnet":
+        opts["checkpoint"] = a.checkpoint
     det = make_detector(a.detector, options=opts)
     rows = []
     for dist in (float(x) for x in a.distances.split(",")):
