@@ -120,13 +120,18 @@ def extract_patches(source: torch.Tensor, K: np.ndarray, centres: torch.Tensor, 
     return out
 
 
-def uniform_centres(depth: np.ndarray, mask: np.ndarray | None, n: int, rng: np.random.Generator) -> np.ndarray:
-    """(n', 2) pixels (u, v) drawn uniformly among valid pixels inside ``mask`` (all valid pixels if None);
-    n' = min(n, available)."""
+def _valid_pixels(depth: np.ndarray, mask: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
+    """Rows and columns of the pixels with a depth reading (inside ``mask`` when given)."""
     ok = depth > 0
     if mask is not None:
         ok &= np.asarray(mask, dtype=bool)
-    vs, us = np.nonzero(ok)
+    return np.nonzero(ok)
+
+
+def uniform_centres(depth: np.ndarray, mask: np.ndarray | None, n: int, rng: np.random.Generator) -> np.ndarray:
+    """(n', 2) pixels (u, v) drawn uniformly among valid pixels inside ``mask`` (all valid pixels if None);
+    n' = min(n, available)."""
+    vs, us = _valid_pixels(depth, mask)
     if len(us) == 0:
         return np.zeros((0, 2))
     idx = rng.choice(len(us), size=min(n, len(us)), replace=False)
@@ -154,10 +159,7 @@ def foreground_centres(depth: np.ndarray, K: np.ndarray, mask: np.ndarray | None
     the plane inlier distance (scale / 12) and the foreground margin (scale / 7.5), so a scene scaled with
     its gripper gives the same (scaled) centres."""
     voxel, plane_thresh = scale / 12.0, scale / 7.5
-    ok = depth > 0
-    if mask is not None:
-        ok &= np.asarray(mask, dtype=bool)
-    vs, us = np.nonzero(ok)
+    vs, us = _valid_pixels(depth, mask)
     if len(us) == 0:
         return np.zeros((0, 3))
     z = depth[vs, us].astype(float)
