@@ -212,3 +212,26 @@ def test_training_smoke_run_checkpoints_and_resumes(tmp_path):
     assert len(rows) == 1 + 3  # header + steps 2, 4, 6
     net, ck = load_checkpoint(tmp_path / "run" / "model.pt")
     assert ck["step"] == 6 and len(ck["gamma"]) == 7
+
+
+def test_detect_command_writes_json_and_overlay(tmp_path):
+    import json
+
+    import cv2
+
+    from dyngrasp.cli import main
+
+    path = tmp_path / "m.pt"
+    _tiny_checkpoint(path)
+    d, rgb = _scene()
+    cv2.imwrite(str(tmp_path / "rgb.png"), rgb)
+    cv2.imwrite(str(tmp_path / "depth.png"), (d * 1000).astype(np.uint16))
+    args = ["detect", "--rgb", str(tmp_path / "rgb.png"), "--depth", str(tmp_path / "depth.png"), "--fx", "386",
+            "--fy", "386", "--cx", "320", "--cy", "180", "--checkpoint", str(path), "--num-centers", "8",
+            "--out", str(tmp_path / "out" / "g.json")]
+    assert main(args) == 0
+    res = json.loads((tmp_path / "out" / "g.json").read_text())
+    assert "grasps" in res and (tmp_path / "out" / "g.png").exists()
+    bad = list(args)
+    bad[bad.index("--depth") + 1] = str(tmp_path / "missing.png")
+    assert main(bad) == 2
