@@ -29,6 +29,7 @@ __all__ = [
     "run_sweep",
     "plot_sweep",
     "parse_overrides",
+    "parse_policy_options",
     "parse_value",
     "parse_values",
     "merge_overrides",
@@ -90,6 +91,26 @@ def parse_overrides(items: Sequence[str]) -> dict[str, Any]:
         if parts[-1] in d:
             raise BenchError(f"bad override {item!r}: {key} is set more than once")
         d[parts[-1]] = value
+    return out
+
+
+def parse_policy_options(items: Sequence[str]) -> dict[str, Any]:
+    """``["grasp_source=planner", "max_tilt_deg=15"]`` -> ``{"grasp_source": "planner", "max_tilt_deg": 15}``.
+
+    Each item is ``NAME=VALUE`` (a plain name, a YAML value, :func:`parse_value`). Raises
+    :class:`BenchError` for a malformed item or a name given twice; which names a policy takes
+    is checked by :func:`policies.make_policy`."""
+    out: dict[str, Any] = {}
+    for item in items:
+        key, sep, text = item.partition("=")
+        key = key.strip()
+        if not sep or not re.fullmatch(r"[A-Za-z_][A-Za-z0-9_]*", key):
+            raise BenchError(f"bad policy option {item!r}: expected NAME=VALUE, e.g. grasp_source=planner")
+        if not text.strip():
+            raise BenchError(f"bad policy option {item!r}: no value after '='")
+        if key in out:
+            raise BenchError(f"bad policy option {item!r}: {key} is set more than once")
+        out[key] = parse_value(text)
     return out
 
 
@@ -171,11 +192,11 @@ def make_env(env_id: str, overrides: dict[str, Any] | None = None, render_mode: 
         raise BenchError(f"bad configuration for {env_id}: {e}") from None
 
 
-def _make_policy(name: str, env: Any, seed: int) -> Any:
+def _make_policy(name: str, env: Any, seed: int, options: dict[str, Any] | None = None) -> Any:
     import policies
 
     try:
-        return policies.make_policy(name, env, seed=seed)
+        return policies.make_policy(name, env, seed=seed, options=options)
     except ValueError as e:
         raise BenchError(str(e)) from None
 
@@ -237,15 +258,17 @@ def run_episodes(
     overrides: dict[str, Any] | None = None,
     video: str | None = None,
     progress: bool = True,
+    policy_options: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
     """Run ``episodes`` episodes of ``policy_name`` in ``env_id`` and summarise them.
 
     Episode ``i`` is reset with ``seed + i`` and stepped until terminated or truncated.
     ``overrides`` are nested ``gym.make`` kwargs. With ``video``, the env renders
     ``rgb_array`` frames (read-only, so results do not change) of the first episodes,
-    up to :data:`MAX_VIDEO_FRAMES`, into that file at the control rate.
+    up to :data:`MAX_VIDEO_FRAMES`, into that file at the control rate. ``policy_options`` go to
+    :func:`policies.make_policy` (e.g. ``{"grasp_source": "planner"}`` for the expert).
 
-    Returns a JSON-able dict: ``env``, ``policy``, ``episodes``, ``seed``, ``overrides``,
+    Returns a JSON-able dict: ``env``, ``policy``, ``policy_options``, ``episodes``, ``seed``, ``overrides``,
     the statistics of :func:`dyngrasp.evaluation.summarize` (``success_rate``, ``ci95``,
     ``time_to_grasp_s``, ``failures``, clutter stats), ``config`` (resolved env config),
     ``per_episode`` (seed, success, failure, time s, steps, return, clutter counts),
@@ -261,7 +284,7 @@ def run_episodes(
     writer: _VideoWriter | None = None
     per_episode: list[dict[str, Any]] = []
     try:
-        policy = _make_policy(policy_name, env, seed)
+        policy = _make_policy(policy_name, env, seed, policy_options)
         cfg = env.unwrapped.cfg
         max_steps = 10 * int(math.ceil(cfg.task.time_limit * cfg.sim.control_hz)) + 100
         if video:
@@ -301,6 +324,7 @@ def run_episodes(
     result: dict[str, Any] = {
         "env": env_id,
         "policy": policy_name,
+        "policy_options": dict(policy_options or {}),
         "episodes": episodes,
         "seed": seed,
         "overrides": overrides,
@@ -321,6 +345,7 @@ def run_sweep(
     seed: int = 0,
     overrides: dict[str, Any] | None = None,
     progress: bool = True,
+    policy_options: dict[str, Any] | None = None,
 ) -> list[dict[str, Any]]:
     """One :func:`run_episodes` per value of the dotted config key ``param`` (same seeds for every value).
 
@@ -329,7 +354,8 @@ def run_sweep(
     rows = []
     for v in values:
         ov = merge_overrides(overrides or {}, _dotted(param, v))
-        res = run_episodes(env_id, policy, episodes, seed, ov, video=None, progress=progress)
+        res = run_episodes(env_id, policy, episodes, seed, ov, video=None, progress=progress,
+                           policy_options=policy_options)
         rows.append({"param": param, "value": v, **res})
     return rows
 

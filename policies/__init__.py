@@ -3,6 +3,7 @@
 >>> policy = make_policy("random", env, seed=0)
 >>> policy.reset(obs, info)
 >>> action = policy.act(obs, info)
+>>> expert = make_policy("expert", env, options={"grasp_source": "planner"})
 """
 
 from __future__ import annotations
@@ -11,17 +12,35 @@ from typing import Any
 
 from .simple import IdlePolicy, Policy, RandomPolicy
 
-__all__ = ["POLICY_NAMES", "make_policy", "Policy", "RandomPolicy", "IdlePolicy"]
+__all__ = ["POLICY_NAMES", "POLICY_OPTIONS", "make_policy", "Policy", "RandomPolicy", "IdlePolicy"]
 
 POLICY_NAMES: tuple[str, ...] = ("expert", "random", "idle")
+#: Options each policy takes (``make_policy(..., options=...)``, ``dyngrasp bench --policy-arg``), with defaults.
+POLICY_OPTIONS: dict[str, dict[str, Any]] = {
+    # ExpertPolicy's defaults: "planner" is the source the 50-episode tables in BENCHMARKS.md were measured with;
+    # "oracle" (the scene labels' collision-free grasps) has had 10-episode debug runs only so far
+    "expert": {"grasp_source": "planner", "max_tilt_deg": 20.0},
+    "random": {},
+    "idle": {},
+}
 
 
-def make_policy(name: str, env: Any, seed: int | None = None) -> Policy:
+def make_policy(name: str, env: Any, seed: int | None = None, options: dict[str, Any] | None = None) -> Policy:
     """The policy called ``name`` for ``env`` (a Gymnasium env, wrapped or not).
 
-    ``seed`` seeds the ``random`` policy's generator; the others ignore it.
-    Raises ``ValueError`` naming the valid policies for an unknown name.
+    ``seed`` seeds the ``random`` policy's generator; the others ignore it. ``options`` are the
+    policy's keyword options (see :data:`POLICY_OPTIONS`; the expert's: ``grasp_source`` =
+    ``"oracle"`` | ``"planner"``, ``max_tilt_deg``). Raises ``ValueError`` naming the valid
+    policies for an unknown name, and the valid options for an unknown option or a bad value.
     """
+    if name not in POLICY_NAMES:
+        raise ValueError(f"unknown policy {name!r}; valid policies: {', '.join(POLICY_NAMES)}")
+    options = dict(options or {})
+    unknown = sorted(set(options) - set(POLICY_OPTIONS[name]))
+    if unknown:
+        valid = ", ".join(POLICY_OPTIONS[name]) or "none"
+        raise ValueError(f"unknown option{'s' if len(unknown) > 1 else ''} {', '.join(map(repr, unknown))} "
+                         f"for policy {name!r}; valid options: {valid}")
     if name == "random":
         return RandomPolicy(env.action_space, seed=seed)
     if name == "idle":
@@ -29,5 +48,5 @@ def make_policy(name: str, env: Any, seed: int | None = None) -> Policy:
     if name == "expert":
         from .expert import ExpertPolicy
 
-        return ExpertPolicy(env)
-    raise ValueError(f"unknown policy {name!r}; valid policies: {', '.join(POLICY_NAMES)}")
+        return ExpertPolicy(env, **options)
+    raise AssertionError(name)  # pragma: no cover - POLICY_NAMES lists every branch above

@@ -1,8 +1,20 @@
 """Privileged expert: reads object poses, velocities and meshes from ``info`` and the
-catalogue, and intercepts with a top-down grasp (pre-grasp above the predicted pose,
+catalogue, and intercepts with a grasp from above (pre-grasp behind the predicted grasp pose,
 descend while tracking, close, lift, hold). It proves the scenes are solvable and is
 the tier-0 baseline perception-based systems are compared against.
 
+Where the grasp comes from (``grasp_source``):
+
+* ``"oracle"``: the target's ground-truth grasps (its dense object labels, as the
+  :class:`~dyngrasp.detection.oracle.OracleDetector` uses them) posed at its current pose, kept
+  when the Panda can execute them (approach within ``max_tilt_deg`` of straight down, width, height
+  above the support) and collision-free against the other objects, the obstacles and the support,
+  ranked by 1.1 - mu with tie-breakers (:mod:`policies.oracle_grasps`). A target without any is
+  skipped for now; when no object has one, the planner below picks the grasp.
+* ``"planner"``: a top-down grasp planned here with the same ray-cast force-closure model on the
+  object's mesh (closing yaw x height x offset), with a rim and a neighbour penalty.
+
+The grasp is stored in the object frame and re-posed at the predicted pose every step.
 Works with ``robot.control_mode="ee_twist"`` (the default).
 """
 
@@ -15,7 +27,9 @@ from dyngrasp.grippers import PANDA
 from dyngrasp.labels.antipodal import MeshCaster, antipodal_arrays
 from dyngrasp.objects import CatalogueObject, catalogue, get_object
 
-__all__ = ["ExpertPolicy"]
+from . import POLICY_OPTIONS
+
+__all__ = ["ExpertPolicy", "GRASP_SOURCES", "EXPERT_OPTIONS"]
 
 MAX_GRASP_WIDTH = 0.072  # m: the Panda opens 0.08 m; keep a margin for the fingers' approach
 PREGRASP_HEIGHT = 0.10  # m above the grasp point
@@ -28,15 +42,32 @@ FINGERTIP_DROP = 0.006  # m: the closing line (near the fingertips) lies this fa
 OPEN_WIDTH = 0.08  # m: the Panda's full opening, with which the fingers come down
 PLAN_MUS = (0.2, 0.3, 0.4, 0.5, 0.6)  # friction the planner may rely on (the simulated pads give ~0.96)
 WRIST_LIMIT = 2.75  # rad: keep joint 7 this far inside its +-2.97 rad range
+GRASP_SOURCES = ("oracle", "planner")
+#: Options of :class:`ExpertPolicy` (``make_policy("expert", env, options=...)``), with their defaults.
+EXPERT_OPTIONS = POLICY_OPTIONS["expert"]
+REPLAN_TURN = 0.25  # rad: an oracle grasp is planned again when its object turns this much before closing
+OBSTACLE_MAX_SIZE = 0.6  # m: obstacles larger than this (table, belt) are the support plane, not boxes
 
 
 class ExpertPolicy:
     """Scripted interceptor. ``act(obs, info) -> action`` for the 7-D ``ee_twist`` action."""
 
-    def __init__(self, env) -> None:
+    def __init__(self, env, grasp_source: str = EXPERT_OPTIONS["grasp_source"],
+                 max_tilt_deg: float = EXPERT_OPTIONS["max_tilt_deg"]) -> None:
         u = env.unwrapped
         if u.cfg.robot.control_mode != "ee_twist":
             raise ValueError("the expert drives robot.control_mode='ee_twist'")
+        if grasp_source not in GRASP_SOURCES:
+            raise ValueError(f"unknown grasp_source {grasp_source!r}; valid: {', '.join(GRASP_SOURCES)}")
+        if isinstance(max_tilt_deg, bool) or not isinstance(max_tilt_deg, (int, float)) \
+                or not 0.0 <= float(max_tilt_deg) <= 60.0:
+            raise ValueError(f"max_tilt_deg must be a number in [0, 60], got {max_tilt_deg!r}")
+        self.grasp_source = grasp_source
+        self.oracle = None
+        if grasp_source == "oracle":
+            from .oracle_grasps import OracleGraspPlanner
+
+            self.oracle = OracleGraspPlanner(PANDA, max_tilt_deg=float(max_tilt_deg))
         self.env = u
         self.vmax = u.cfg.robot.max_linear_speed
         self.wmax = u.cfg.robot.max_angular_speed
@@ -53,11 +84,20 @@ class ExpertPolicy:
         self.phase = "approach"
         self.target: str | None = None
         self.grasp_yaw_obj = 0.0  # closing direction, in the object frame (rad)
+        self.grasp_R_obj: np.ndarray | None = None  # oracle grasps: EE target rotation, object frame
+        self.plan_q: Rotation | None = None  # the object's orientation when its oracle grasp was planned
+        self.no_grasp: set[str] = set()  # objects without an oracle grasp (until the scene changes)
+        self.oracle_unreachable: set[str] = set()  # objects whose oracle grasp the arm could not reach
+        self.oracle_failed: dict[str, list] = {}  # per object, its oracle grasps that failed (retries avoid them)
+        self.oracle_current = None  # the oracle grasp being executed
+        self.twin: bool | None = None  # committed twin of the oracle grasp (from the descent on)
+        self.R_lock: np.ndarray | None = None  # its world EE rotation, fixed from the descent on
         self.grasp_offset = np.zeros(3)  # EE target relative to the object centre, object frame (m)
         self.timer = 0.0
         self.pick_z = 0.0
         self.failures: dict[str, int] = {}
         self.fail_reasons: dict[str, int] = {}
+        self.plan_stats: dict[str, int] = {}  # how grasps were picked: oracle, no_oracle_grasp, planner
         self.home_z = 0.45
         self.v_est = np.zeros(3)  # smoothed velocity of the target's carrier (m/s)
         self.close_origin = np.zeros(3)
@@ -67,6 +107,7 @@ class ExpertPolicy:
         self.p_est = np.zeros(3)  # smoothed position of the target (m)
         self.i_err = np.zeros(2)  # integral of the xy tracking error while descending (m s)
         self.width_hist: list[float] = []
+        self.togo_hist: list[float] = []
         self.grasp_score = 0.0
         self.near_time = 0.0
         self.q7 = 0.0
@@ -83,22 +124,55 @@ class ExpertPolicy:
         if self.target is not None and self.target not in objects:  # removed (clutter success) or gone
             self._start_over()
             self.failures.clear()  # the scene changed: objects that failed before may be free now
+            self.no_grasp.clear()
+            self.oracle_unreachable.clear()
         if self.target is None:
             self.target = self._choose(objects, ee)
             if self.target is None and self.scene == "clutter" and self.failures:
                 self.failures.clear()  # every object left has failed twice: try them all again
+                self.no_grasp.clear()
                 self.target = self._choose(objects, ee)
             if self.target is None:
                 return self._servo(ee, R_ee, np.array([0.45, 0.0, self.home_z]), None, np.zeros(3), close=False)
-            self._plan_grasp(objects[self.target], objects)
+            if self.oracle is not None and self.target in self.oracle_unreachable:
+                self._plan_grasp(objects[self.target], objects)  # top-down: the arm reaches it
+                self._count("planner")
+            elif self.oracle is not None:
+                first = self.target
+                while self.target is not None and not self._oracle_grasp(objects[self.target], objects):
+                    self.no_grasp.add(self.target)  # nothing executable on it now: try the next object
+                    self._count("no_oracle_grasp")
+                    self.target = self._choose(objects, ee)
+                if self.target is None:  # no object has an oracle grasp: plan one on the first choice
+                    self.target = first
+                    self._plan_grasp(objects[self.target], objects)
+                    self._count("planner")
+                else:
+                    self._count("oracle")
+            else:
+                self._plan_grasp(objects[self.target], objects)
             self.v_est = np.asarray(objects[self.target]["linear_velocity"], float)
 
         o = objects[self.target]
         p, v = np.asarray(o["position"]), np.asarray(o["linear_velocity"])
         q = Rotation.from_quat(o["quaternion"])
+        if self.grasp_R_obj is not None and self.phase in ("approach", "descend") and self.plan_q is not None \
+                and (q * self.plan_q.inv()).magnitude() > REPLAN_TURN:
+            # the object turned (tipped over, rolled, was pushed) since the plan: its grasps moved with it
+            if not self._oracle_grasp(o, objects):
+                self.no_grasp.add(self.target)
+                self._count("no_oracle_grasp")
+                self._start_over()
+                return self._servo(ee, R_ee, ee, None, np.zeros(3), close=False)
+            self._count("replanned")
         grasp = p + q.apply(self.grasp_offset)
         grasp[2] = max(grasp[2], self._floor(o))  # never below the support, whatever the object did
-        yaw = q.as_euler("zyx")[0] + self.grasp_yaw_obj
+        if self.grasp_R_obj is None:  # top-down: the closing yaw
+            yaw = q.as_euler("zyx")[0] + self.grasp_yaw_obj
+            approach = None
+        else:  # oracle grasp: the full EE rotation (z = approach)
+            yaw = q.as_matrix() @ self.grasp_R_obj if self.R_lock is None else self.R_lock
+            approach = yaw[:, 2]
         if self.phase == "approach" and self.timer <= self.dt:
             self.p_est = p.copy()
         # smoothed pose of the target: averages out the giver's tremor, keeps up with a belt
@@ -108,9 +182,14 @@ class ExpertPolicy:
             # tracking never feeds the object's own reaction to the fingers back into the arm
             self.v_est = 0.85 * self.v_est + 0.15 * v
 
+        if self.phase == "approach" and self.oracle is not None and self.scene == "clutter" and self.timer > 5.0:
+            if approach is not None:
+                self.oracle_unreachable.add(self.target)  # try it top-down next time
+            return self._fail("unreachable")  # the arm cannot get into the pre-grasp pose
         if self.phase == "approach":
             lead = min(1.5, np.linalg.norm(grasp[:2] - ee[:2]) / (0.6 * self.vmax) + 0.3)
-            tgt = grasp + self.v_est * lead + np.array([0, 0, PREGRASP_HEIGHT])
+            back = np.array([0, 0, PREGRASP_HEIGHT]) if approach is None else -PREGRASP_HEIGHT * approach
+            tgt = grasp + self.v_est * lead + back
             tgt[2] = max(tgt[2], grasp[2] + 0.5 * PREGRASP_HEIGHT)  # a falling object must not pull the hand down
             slow = self.scene != "handover" or np.linalg.norm(self.v_est) < 0.12  # the reach is over
             near = np.linalg.norm(tgt[:2] - ee[:2]) < 0.03 and abs(tgt[2] - ee[2]) < 0.05
@@ -120,7 +199,15 @@ class ExpertPolicy:
             if near and slow and self._yaw_ok(R_ee, yaw):
                 self.phase, self.timer = "descend", 0.0
                 self.i_err = np.zeros(2)
+                if approach is not None:  # keep this twin of the grasp from here on (see _target_rotation)
+                    self.twin = self._twin(yaw, R_ee)
+                    # and this world orientation: an object nudged by the fingers must not tilt the hand
+                    self.R_lock = yaw.copy()
             return self._servo(ee, R_ee, tgt, yaw, self.v_est, close=False)
+        if self.phase == "descend" and approach is not None:
+            if self.timer <= self.dt:
+                self.togo_hist = []
+            return self._descend_along(ee, R_ee, o, q, yaw, approach, width)
         if self.phase == "descend":
             # come down along the predicted path through a funnel: the farther off in xy, the higher
             grasp = self.p_est + q.apply(self.grasp_offset)
@@ -165,12 +252,58 @@ class ExpertPolicy:
         return self._twist(R_ee, v_cmd, self.close_yaw, close=True)
 
     # ------------------------------------------------------------------ planning
+    def _descend_along(self, ee, R_ee, o, q, rot, a, width) -> np.ndarray:
+        """The tracking descent for a grasp that approaches along ``a`` (unit, world): the top-down
+        funnel with z replaced by the distance back along the approach."""
+        grasp = self.p_est + q.apply(self.grasp_offset)
+        grasp[2] = max(grasp[2], self._floor(o), self._corner_floor(o, rot))
+        tgt = grasp + self.v_est * 0.1
+        d = ee - grasp
+        lat = d - np.dot(d, a) * a  # off the approach line through the grasp
+        lat_err = float(np.linalg.norm(lat))
+        back_goal = float(np.clip(6.0 * (lat_err - 0.006), 0.0, PREGRASP_HEIGHT))
+        back = -float(np.dot(ee - tgt, a)) - back_goal  # still to go along the approach (m)
+        togo = -float(np.dot(d, a))  # from the EE to the grasp along the approach (m)
+        self.togo_hist.append(togo)
+        n_s = int(round(1.0 / self.dt))
+        if self.scene == "clutter" and len(self.togo_hist) > n_s and togo > 0.015 \
+                and self.togo_hist[-n_s - 1] - togo < 0.005:
+            self.oracle_unreachable.add(self.target)
+            return self._fail("stalled")  # the arm cannot come down along this approach: open hand, no attempt
+        va = float(np.clip(3.0 * back, 0.03, DESCEND_SPEED)) if back > 0.002 else 5.0 * back
+        e = (grasp - ee) - np.dot(grasp - ee, a) * a
+        self.i_err = np.clip(self.i_err + e[:2] * self.dt, -0.004, 0.004)
+        v_cmd = 6.0 * (tgt - ee) + self.v_est
+        v_cmd[:2] += 4.0 * self.i_err
+        v_cmd = v_cmd - np.dot(v_cmd, a) * a + (va + float(np.dot(self.v_est, a))) * a
+        if (lat_err < 0.006 and abs(float(np.dot(d, a))) < 0.003) or self.timer > 4.0:
+            self.phase, self.timer = "close", 0.0
+            self.close_origin, self.close_v = ee.copy(), self.v_est * np.array([1.0, 1.0, 0.0])
+            self.close_origin = self.close_origin - float(np.dot(d, a)) * a  # onto the grasp along the approach
+            self.close_yaw = rot
+            self.width_hist = [width]
+        return self._twist(R_ee, v_cmd, rot, close=False)
+
+    def _corner_floor(self, o: dict, M: np.ndarray) -> float:
+        """Lowest EE height (world, m) at which no corner of the open fingertips (EE rotation ``M``)
+        comes within 4 mm of the support."""
+        if self.scene == "handover":
+            return -np.inf
+        low = 0.007 * M[2, 2] - 0.0105 * abs(M[2, 0]) - 0.055 * abs(M[2, 1])  # tips 7 mm beyond the EE point
+        return self._support_z(o) + 0.004 - low
+
+    def _count(self, key: str) -> None:
+        self.plan_stats[key] = self.plan_stats.get(key, 0) + 1
+
     def _start_over(self) -> None:
         self.target, self.phase, self.timer, self.near_time = None, "approach", 0.0, 0.0
+        self.twin = self.R_lock = None
 
     def _fail(self, reason: str) -> np.ndarray:
         """Give up on this grasp (counted per object and per reason in ``fail_reasons``), open and back off."""
         self.fail_reasons[reason] = self.fail_reasons.get(reason, 0) + 1
+        if self.target is not None and self.grasp_R_obj is not None and self.oracle_current is not None:
+            self.oracle_failed.setdefault(self.target, []).append(self.oracle_current)
         if self.target is not None:
             self.failures[self.target] = self.failures.get(self.target, 0) + 1
         self._start_over()
@@ -185,7 +318,7 @@ class ExpertPolicy:
     def _choose(self, objects: dict, ee: np.ndarray) -> str | None:
         best, best_score = None, -np.inf
         for name, o in objects.items():
-            if self.failures.get(name, 0) >= 2:
+            if self.failures.get(name, 0) >= 2 or name in self.no_grasp:
                 continue
             p = np.asarray(o["position"])
             if self.scene != "handover" and np.linalg.norm(o["linear_velocity"]) > 0.4:
@@ -209,6 +342,60 @@ class ExpertPolicy:
         if name not in self._casters:
             self._casters[name] = MeshCaster(self._catalogue_object(name).mesh())
         return self._casters[name]
+
+    def _oracle_grasp(self, o: dict, objects: dict) -> bool:
+        """Take the best oracle grasp of ``o`` (False when it has none): labels posed at its pose,
+        checked against the other objects, the scene's obstacles and the support."""
+        R = Rotation.from_quat(o["quaternion"])
+        T = np.eye(4)
+        T[:3, :3], T[:3, 3] = R.as_matrix(), o["position"]
+        p0 = np.asarray(o["position"], float)
+        others = []
+        for nm, x_ in objects.items():
+            if nm == o["name"] or np.linalg.norm(np.asarray(x_["position"]) - p0) > 0.4:
+                continue
+            Tx = np.eye(4)
+            Tx[:3, :3], Tx[:3, 3] = Rotation.from_quat(x_["quaternion"]).as_matrix(), x_["position"]
+            others.append((self._caster(x_["object"]), Tx))
+        others += self._obstacles(p0)
+        support = None if self.scene == "handover" else self._support_z(o)
+        found = self.oracle.plan(self._catalogue_object(o["object"]), T, others, self._caster(o["object"]), support,
+                                 avoid=self.oracle_failed.get(o["name"]))
+        if not found:
+            return False
+        g = self.oracle_current = found[0]
+        x, y = g.rotation[:, 0], g.rotation[:, 1]
+        self.grasp_R_obj = np.stack([np.cross(y, x), y, x], axis=1)  # EE axes: z = approach, y = closing
+        # EE target (the grasp-target link sits FINGERTIP_DROP behind the closing line), object frame
+        self.grasp_offset = g.centre - FINGERTIP_DROP * x
+        self.grasp_score = g.score
+        self.plan_q = R
+        self.twin = self.R_lock = None
+        self.phase, self.timer = "approach", 0.0
+        return True
+
+    def _obstacles(self, near: np.ndarray) -> list[tuple[MeshCaster, np.ndarray]]:
+        """Boxes (AABBs) of the scene's obstacles within 0.4 m (e.g. the giver's palm and forearm);
+        the table and the belt are the support plane instead."""
+        u, out = self.env, []
+        for name in getattr(u.task, "obstacles", []):
+            try:
+                lo, hi = u.sim.aabb(name)
+            except Exception:  # noqa: BLE001 - a body that is gone
+                continue
+            ext = hi - lo
+            if (ext > OBSTACLE_MAX_SIZE).any() or (ext < 1e-3).any() \
+                    or np.linalg.norm(np.clip(near, lo, hi) - near) > 0.4:
+                continue
+            key = f"__box_{np.round(ext, 4).tolist()}"
+            if key not in self._casters:
+                import trimesh
+
+                self._casters[key] = MeshCaster(trimesh.creation.box(extents=ext), name="obstacle")
+            T = np.eye(4)
+            T[:3, 3] = (lo + hi) / 2
+            out.append((self._casters[key], T))
+        return out
 
     def _plan_grasp(self, o: dict, objects: dict) -> None:
         """Pick a top-down grasp: closing direction, height and centre on the object.
@@ -266,6 +453,7 @@ class ExpertPolicy:
             cost = np.where(res2.valid & ~res2.collision, res2.contact_width * 10.0 + 5.0, np.inf)
         k = int(np.argmin(cost)) if np.isfinite(cost).any() else int(np.argmin(np.abs(so) + np.abs(tz)))
         self.grasp_yaw_obj = float(th[k]) - R.as_euler("zyx")[0]
+        self.grasp_R_obj = None
         # EE target (the grasp-target link sits FINGERTIP_DROP above the closing line), object frame
         self.grasp_offset = Rinv.apply(c2_w[k] + np.array([0.0, 0.0, FINGERTIP_DROP]))
         self.grasp_score = float(-cost[k]) if np.isfinite(cost[k]) else -np.inf
@@ -291,10 +479,16 @@ class ExpertPolicy:
         err = self._rot_error(R_ee, yaw)
         return np.linalg.norm(err) < 0.15
 
-    def _target_rotation(self, yaw: float, R_ee: Rotation) -> Rotation:
+    def _target_rotation(self, yaw, R_ee: Rotation) -> Rotation:
         """EE z axis down, y (closing) along ``yaw``: of yaw and yaw + pi (the same grasp), the nearer one
-        that keeps the wrist joint (whose axis is the EE z, here world -z) inside its range."""
+        that keeps the wrist joint (whose axis is the EE z, here world -z) inside its range.
+        ``yaw`` may also be a full EE rotation matrix (z = approach): of it and its twin turned by pi
+        about the approach, the same choice."""
         best = None
+        if isinstance(yaw, np.ndarray):
+            if self.twin is not None:  # committed: turning to the other twin would swing a finger down
+                return Rotation.from_matrix(yaw * np.array([-1.0, -1.0, 1.0]) if self.twin else yaw)
+            return Rotation.from_matrix(yaw * np.array([-1.0, -1.0, 1.0]) if self._twin(yaw, R_ee) else yaw)
         for y in (yaw, yaw + np.pi):
             zax = np.array([0.0, 0.0, -1.0])
             yax = np.array([np.cos(y), np.sin(y), 0.0])
@@ -305,6 +499,19 @@ class ExpertPolicy:
             cost = np.linalg.norm(rv) + (10.0 if abs(q7_after) > WRIST_LIMIT else 0.0)
             if best is None or cost < best[0]:
                 best = (cost, Rt)
+        return best[1]
+
+    def _twin(self, M: np.ndarray, R_ee: Rotation) -> bool:
+        """Of the EE rotation ``M`` (z = approach) and its twin turned by pi about the approach, whether
+        the twin is the nearer one that keeps the wrist joint inside its range."""
+        best = None
+        for flip in (False, True):
+            Rt = Rotation.from_matrix(M * np.array([-1.0, -1.0, 1.0]) if flip else M)
+            rv = (Rt * R_ee.inv()).as_rotvec()
+            q7_after = self.q7 + float(np.dot(rv, M[:, 2]))  # joint 7 turns about the EE z
+            cost = np.linalg.norm(rv) + (10.0 if abs(q7_after) > WRIST_LIMIT else 0.0)
+            if best is None or cost < best[0]:
+                best = (cost, flip)
         return best[1]
 
     def _rot_error(self, R_ee: Rotation, yaw: float | None) -> np.ndarray:

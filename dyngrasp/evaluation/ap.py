@@ -43,7 +43,7 @@ from ..grasps import GraspSet
 from ..grippers import GRASPNET_EVAL
 
 __all__ = [
-    "MU_LIST", "TOP_K", "eval_image", "eval_scene", "eval_split", "precision_at_k", "gripper_box_test",
+    "MU_LIST", "TOP_K", "eval_image", "grasp_scores", "eval_scene", "eval_split", "precision_at_k", "gripper_box_test",
     "model_points", "table_points", "summarize_accuracy", "make_detector", "DETECTORS",
 ]
 
@@ -257,6 +257,47 @@ def eval_image(grasps: GraspSet, scene: dict[str, Any], view: int, *, pads: bool
                    "mu": mu_a[order]}
         return acc, details
     return acc
+
+
+def grasp_scores(grasps: GraspSet, scene: dict[str, Any], view: int, *, pads: bool = False) -> dict[str, np.ndarray]:
+    """Per-grasp scores of camera-frame ``grasps`` on image ``view`` of ``scene``, in input order: the
+    steps of :func:`eval_image` that act on one grasp (width clip, nearest-model-point object, collision
+    and empty test, force closure) without NMS or the top-k cut. Returns ``object`` (N,) int,
+    ``collision`` and ``empty`` (N,) bool and ``mu`` (N,) (the smallest passing mu of ``MU_LIST``, -1 =
+    failure). On the grasps ``eval_image(..., return_details=True)`` returns it gives the same values."""
+    n = len(grasps)
+    out = {"object": np.full(n, -1, dtype=np.int64), "collision": np.zeros(n, bool), "empty": np.zeros(n, bool),
+           "mu": np.full(n, -1.0)}
+    models = _scene_models(scene) if n else []
+    if n == 0 or not models:
+        return out
+    if grasps.frame != "camera":
+        raise ValueError(f"grasp_scores needs camera-frame grasps, got frame={grasps.frame!r}")
+    g = GraspSet(grasps.translations, grasps.rotations, np.clip(grasps.widths, 0.0, MAX_WIDTH), grasps.depths,
+                 grasps.scores, grasps.object_ids, "camera", grasps.heights)
+    T_cam_world = invert_transform(scene["T_world_cam"][view])
+    T_cam_obj = [T_cam_world @ T for T in scene["T_world_obj"]]
+    pts = [transform_points(T, m.points) for T, m in zip(T_cam_obj, models)]
+    owner = np.concatenate([np.full(len(p), i) for i, p in enumerate(pts)])
+    _, nearest = cKDTree(np.concatenate(pts)).query(g.translations)
+    out["object"] = owner[nearest]
+    T_cam_table = T_cam_world @ np.asarray(scene.get("T_world_table", np.eye(4)))
+    scene_pts = np.concatenate(pts + [transform_points(T_cam_table, table_points())])
+    from ..labels.antipodal import antipodal_scores
+
+    for i in np.unique(out["object"]):
+        idx = np.nonzero(out["object"] == i)[0]
+        lo, hi = pts[i].min(axis=0) - OUTLIER, pts[i].max(axis=0) + OUTLIER
+        crop = scene_pts[((scene_pts > lo) & (scene_pts < hi)).all(axis=1)]
+        gi = g[idx]
+        col, inner = gripper_box_test(crop, gi.translations, gi.rotations, gi.widths, gi.depths)
+        empty = inner < EMPTY_THRESH
+        ok = ~(col | empty)
+        out["collision"][idx], out["empty"][idx] = col, empty
+        if ok.any():
+            g_obj = gi[np.nonzero(ok)[0]].transformed(invert_transform(T_cam_obj[i]), "object")
+            out["mu"][idx[ok]] = antipodal_scores(models[i].caster, g_obj, GRASPNET_EVAL, MU_LIST, pads=pads).mu
+    return out
 
 
 def summarize_accuracy(acc: np.ndarray) -> dict[str, float]:

@@ -1,0 +1,349 @@
+"""Physical trial of one parallel-jaw grasp with a free-floating Franka Panda hand.
+
+:func:`run_trial` executes a world-frame grasp (graspnetAPI convention, :mod:`dyngrasp.grasps`:
+x = approach, y = closing, z = height; fingertips at ``t + depth * x``) on objects lying on the
+envs' table (top plane at world z = 0, friction 0.6, as ``envs/tasks/base.py`` builds it):
+
+1. *Scene*: the objects (catalogue objects by name, :func:`dyngrasp.objects.get_object`) at the given
+   world poses, spawned by :meth:`Sim.create_object` with their catalogue mass and friction, plus the
+   table. One object is the target (the one the grasp is assigned to). The objects settle alone for
+   ``settle_time`` (0.5 s: a few recorded clutter poses are not quite at rest, up to ~1 cm of drift); the
+   grasp moves with the target (it is defined relative to it).
+2. *Hand*: the Panda hand and fingers of ``envs/robot.py``'s light URDF (the arm cut off), its
+   fingers set up as on the robot (gear-coupled, finger friction and stiff pads of the config,
+   force-limited position control at ``gripper_force`` N and ``gripper_speed`` m/s). It floats
+   freely: a fixed world constraint (``constraint_force`` N) drives its base along the trajectory.
+   Hand frame: z = approach, y = closing, x = -height; the fingertips are ``TIP_OFFSET`` m along z
+   from its origin, so the hand is placed with its fingertip centre on ``c = t + depth * x``.
+3. *Approach*: the fingers are set open at the grasp width (at most 0.08 m, the Panda's opening) and
+   the hand starts ``approach_distance`` (0.10 m) back along the approach axis, then moves in a
+   straight line to the grasp pose at ``approach_speed``. Contacts are not an abort: whatever the
+   hand touches on the way is simulated (``approach_contact`` records it).
+4. *Close* the fingers (force limit), until they stop moving (at most ``close_time``).
+5. *Lift* 0.10 m straight up, *shake* ``shake_cycles`` sinusoidal cycles of +-45 degrees about the
+   approach axis through the fingertip centre (``shake_period`` s each), then *hold* 1 s.
+6. *Success*: the target touches both fingers (positive normal force on each finger link, the envs'
+   "held" rule) and has risen at least ``min_rise`` (0.05 m) above where it started.
+
+Physics: 480 Hz with 30 solver iterations (see :class:`TrialConfig`; the envs' 240 Hz / 10 iterations
+do not converge the squeeze of the coupled fingers). Each trial resets the world (:meth:`Sim.reset`),
+so results are deterministic and do not depend on earlier trials. All pybullet calls go through
+:class:`envs.sim.Sim` (no additions were needed).
+"""
+
+from __future__ import annotations
+
+import re
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from dyngrasp.geometry import pose_to_matrix
+from dyngrasp.objects import CatalogueObject, get_object
+
+from .config import load_config
+from .robot import _FINGER_CONTACT, MAX_OPENING, light_panda_urdf
+from .sim import Sim
+
+__all__ = ["TrialConfig", "TrialResult", "GripperTrial", "run_trial", "hand_pose", "hand_urdf", "TIP_OFFSET",
+           "REASONS"]
+
+#: Fingertip centre along the hand's z axis (m): finger joint origin 0.0584 + finger mesh length 0.0538.
+TIP_OFFSET = 0.0584 + 0.0538
+FINGER_JOINTS = [0, 1]  # in the hand-only URDF: panda_finger_joint1, panda_finger_joint2
+FINGER_LINKS = [0, 1]
+HAND = "hand"
+#: Outcome names: success, or the first phase after which the target was not held.
+REASONS = ("success", "missed", "other_object", "dropped_lift", "dropped_shake", "dropped_hold", "not_lifted")
+
+_HAND_URDF: str | None = None
+
+
+def hand_urdf() -> str:
+    """The Panda hand and fingers of :func:`envs.robot.light_panda_urdf` without the arm, as a URDF
+    in the dyngrasp cache: base link ``panda_hand`` (inertial origin moved to the link frame so the base
+    pose is the hand frame), joints 0/1 the fingers, joint 2 the fixed ``panda_grasptarget``."""
+    global _HAND_URDF
+    if _HAND_URDF is not None:
+        return _HAND_URDF
+    light = Path(light_panda_urdf())
+    text = light.read_text()
+    start = text.index('<link name="panda_hand">')
+    end = text.rindex("</robot>")
+    body = text[start:end]
+    # the hand's inertial origin to its link frame: PyBullet reports and constrains a base by its inertial frame
+    body = re.sub(r'(<link name="panda_hand">\s*<inertial>\s*<origin rpy="0 0 0" xyz=)"0 0 0.04"', r'\1"0 0 0"',
+                  body, count=1)
+    out_text = f'<?xml version="1.0" ?>\n<robot name="panda_hand">\n  {body}</robot>\n'
+    out = light.with_name("panda_hand_light.urdf")
+    if not out.exists() or out.read_text() != out_text:
+        tmp = out.with_suffix(f".{id(out_text)}.tmp")
+        tmp.write_text(out_text)
+        tmp.replace(out)
+    _HAND_URDF = str(out)
+    return _HAND_URDF
+
+
+@dataclass
+class TrialConfig:
+    """Parameters of a trial. ``None`` fields come from ``configs/clutter.yaml`` (robot section).
+
+    The solver is converged (480 Hz, 30 iterations) rather than the envs' 240 Hz / 10 iterations: with
+    those, a 40 N squeeze of the coupled fingers on a 3.8 cm box (free-floating hand) reached only ~6 N
+    of contact force and the finger pair slid 1.6 cm off-centre; at 480 Hz / 30 iterations the force is
+    40 N and the fingers stay centred within 0.3 mm (as at 480 Hz / 50 or 240 Hz / 100, at half their cost)."""
+
+    physics_hz: float = 480.0
+    solver_iterations: int = 30
+    gripper_force: float | None = None  # N per finger
+    gripper_speed: float | None = None  # m/s per finger
+    finger_friction: float | None = None
+    table_friction: float = 0.6  # as envs/tasks/base.py
+    constraint_force: float = 500.0  # N, the fixed constraint that carries the hand
+    approach_distance: float = 0.10  # m
+    approach_speed: float = 0.10  # m/s
+    close_time: float = 1.0  # s, at most
+    lift_height: float = 0.10  # m
+    lift_speed: float = 0.10  # m/s
+    shake_angle_deg: float = 45.0
+    shake_period: float = 1.0  # s per cycle
+    shake_cycles: int = 2
+    hold_time: float = 1.0  # s
+    min_rise: float = 0.05  # m, the target must rise this much
+    settle_time: float = 0.5  # s of physics for the objects alone before the hand appears
+
+    def resolved(self) -> TrialConfig:
+        cfg = load_config("clutter")
+        defaults = {"gripper_force": cfg.robot.gripper_force, "gripper_speed": cfg.robot.gripper_speed,
+                    "finger_friction": cfg.robot.finger_friction}
+        d = asdict(self)
+        for k, v in defaults.items():
+            if d[k] is None:
+                d[k] = v
+        return TrialConfig(**d)
+
+
+@dataclass
+class TrialResult:
+    """``success`` and ``reason`` (:data:`REASONS`); ``rise`` (m) of the target at the end; ``width``
+    (m) the finger opening after closing; ``approach_contact``: the hand touched something (object or
+    table) before the fingers closed; ``start_contact``: already at the pre-grasp pose;
+    ``held_after`` per phase (close, lift, shake, hold); ``opening`` (m) the opening used;
+    ``touched``: what the hand touched during the approach (``target``, ``other``, ``table``);
+    ``target_shift`` (m): how far the target moved during the approach; ``settle_shift`` (m): how far
+    it moved while the scene settled (the grasp moves with it); ``close_shift`` (m) and ``close_turn``
+    (degrees): how far the target moved and turned while the fingers closed."""
+
+    success: bool
+    reason: str
+    rise: float
+    width: float
+    approach_contact: bool
+    start_contact: bool
+    opening: float
+    held_after: dict[str, bool] = field(default_factory=dict)
+    touched: list[str] = field(default_factory=list)
+    target_shift: float = 0.0
+    settle_shift: float = 0.0
+    close_shift: float = 0.0
+    close_turn: float = 0.0
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+def hand_pose(t: np.ndarray, R: np.ndarray, depth: float) -> np.ndarray:
+    """4x4 world pose of the hand frame for a grasp (t, R, depth): fingertip centre on ``t + depth x``,
+    hand z = approach x, hand y = closing y, hand x = -height z."""
+    R = np.asarray(R, dtype=float)
+    x = R[:, 0]
+    T = np.eye(4)
+    T[:3, :3] = np.stack([-R[:, 2], R[:, 1], x], axis=1)
+    T[:3, 3] = np.asarray(t, dtype=float) + (depth - TIP_OFFSET) * x
+    return T
+
+
+def _quat(R: np.ndarray) -> np.ndarray:
+    return Rotation.from_matrix(R).as_quat()
+
+
+class GripperTrial:
+    """Runs trials in one :class:`Sim` (reset before each). ``close()`` frees the physics server."""
+
+    def __init__(self, cfg: TrialConfig | None = None) -> None:
+        self.cfg = (cfg or TrialConfig()).resolved()
+        self.sim = Sim(physics_hz=self.cfg.physics_hz, solver_iterations=self.cfg.solver_iterations)
+        self.dt = 1.0 / self.cfg.physics_hz
+        self._last_R: np.ndarray | None = None
+        self._last_q: np.ndarray | None = None
+
+    def close(self) -> None:
+        self.sim.close()
+
+    def __enter__(self) -> GripperTrial:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    # ------------------------------------------------------------------ building
+    def _build_objects(self, objects: Sequence[tuple[CatalogueObject | str, np.ndarray]]) -> list[str]:
+        sim, cfg = self.sim, self.cfg
+        sim.reset()
+        names = []
+        with sim.no_rendering():
+            sim.create_box("table", [0.9, 1.4, 0.02], [0.45, 0.0, -0.02], friction=cfg.table_friction)
+            for i, (obj, T) in enumerate(objects):
+                o = get_object(obj) if isinstance(obj, str) else obj
+                T = np.asarray(T, dtype=float)
+                name = f"object_{i}"
+                sim.create_object(name, o, T[:3, 3], _quat(T[:3, :3]))
+                names.append(name)
+        for _ in range(int(round(cfg.settle_time / self.dt))):
+            sim.step()
+        return names
+
+    def _build_hand(self, T_hand: np.ndarray, opening: float) -> None:
+        sim, cfg = self.sim, self.cfg
+        with sim.no_rendering():
+            sim.load_urdf(HAND, hand_urdf(), T_hand[:3, 3], _quat(T_hand[:3, :3]))
+        sim.reset_joints(HAND, FINGER_JOINTS, [opening / 2.0] * 2)
+        for link in FINGER_LINKS:
+            sim.change_dynamics(HAND, link, lateralFriction=cfg.finger_friction, spinningFriction=0.03,
+                                frictionAnchor=True, **_FINGER_CONTACT)
+        sim.create_gear_constraint("fingers", HAND, FINGER_JOINTS[0], FINGER_JOINTS[1])
+        sim.create_fixed_constraint("hand", HAND, T_hand[:3, 3], _quat(T_hand[:3, :3]),
+                                    max_force=cfg.constraint_force)
+        self._fingers(opening / 2.0)
+
+    def _fingers(self, target: float) -> None:
+        cfg = self.cfg
+        self.sim.position_control(HAND, FINGER_JOINTS, [target] * 2, [cfg.gripper_force] * 2,
+                                  max_velocity=cfg.gripper_speed)
+
+    def _drive(self, T: np.ndarray) -> None:
+        R = T[:3, :3]
+        if self._last_R is None or not np.array_equal(R, self._last_R):  # most phases keep the orientation
+            self._last_R, self._last_q = R.copy(), _quat(R)
+        self.sim.move_constraint("hand", T[:3, 3], self._last_q, self.cfg.constraint_force)
+        self.sim.step()
+
+    def _held(self, target: str) -> bool:
+        c = self.sim.contact_summary(HAND)
+        return all(c.get((link, target), 0.0) > 0.0 for link in FINGER_LINKS)
+
+    def _held_other(self, target: str) -> bool:
+        c = self.sim.contact_summary(HAND)
+        others = {b for (_, b) in c if b.startswith("object_") and b != target}
+        return any(all(c.get((link, b), 0.0) > 0.0 for link in FINGER_LINKS) for b in others)
+
+    def _touched(self, target: str) -> set[str]:
+        return {"target" if b == target else "table" if b == "table" else "other"
+                for (_, b), f in self.sim.contact_summary(HAND).items() if f > 0.0}
+
+    # ------------------------------------------------------------------ the trial
+    def run(self, objects: Sequence[tuple[CatalogueObject | str, np.ndarray]], target: int, t: np.ndarray,
+            R: np.ndarray, width: float, depth: float) -> TrialResult:
+        """Execute the world-frame grasp (t, R, width, depth) on ``objects`` ([(object or catalogue name,
+        T_world_obj 4x4)]), ``target`` = the index of the grasped object. See the module docstring."""
+        cfg, sim = self.cfg, self.sim
+        opening = float(np.clip(width, 0.0, MAX_OPENING))
+        names = self._build_objects(objects)
+        tgt = names[target]
+        # the grasp stays fixed to the target through the settling
+        T_obj = np.asarray(objects[target][1], dtype=float)
+        T_now = pose_to_matrix(*sim.get_pose(tgt))
+        T_delta = T_now @ np.linalg.inv(T_obj)
+        settle_shift = float(np.linalg.norm(T_now[:3, 3] - T_obj[:3, 3]))
+        T_grasp = T_delta @ hand_pose(t, R, depth)
+        a = T_grasp[:3, 2]
+        T0 = T_grasp.copy()
+        T0[:3, 3] -= cfg.approach_distance * a
+        self._build_hand(T0, opening)
+        p0 = sim.get_pose(tgt)[0]
+        z0 = p0[2]
+        touched = self._touched(tgt)
+        start_contact = bool(touched)
+        # approach
+        n = max(1, int(round(cfg.approach_distance / cfg.approach_speed / self.dt)))
+        for k in range(1, n + 1):
+            T = T0.copy()
+            T[:3, 3] += (k / n) * cfg.approach_distance * a
+            self._drive(T)
+            touched |= self._touched(tgt)
+        target_shift = float(np.linalg.norm(sim.get_pose(tgt)[0] - p0))
+        # close until the fingers stop (or close_time)
+        T_before = pose_to_matrix(*sim.get_pose(tgt))
+        self._fingers(0.0)
+        still = 0
+        for _ in range(int(round(cfg.close_time / self.dt))):
+            self._drive(T_grasp)
+            _, qd = sim.joint_states(HAND, FINGER_JOINTS)
+            still = still + 1 if np.abs(qd).max() < 1e-3 else 0
+            if still >= int(0.05 / self.dt):
+                break
+        q, _ = sim.joint_states(HAND, FINGER_JOINTS)
+        closed_width = float(q.sum())
+        T_after = pose_to_matrix(*sim.get_pose(tgt))
+        close_shift = float(np.linalg.norm(T_after[:3, 3] - T_before[:3, 3]))
+        close_turn = float(np.rad2deg(Rotation.from_matrix(T_after[:3, :3] @ T_before[:3, :3].T).magnitude()))
+        held = {"close": self._held(tgt)}
+        # lift
+        n = max(1, int(round(cfg.lift_height / cfg.lift_speed / self.dt)))
+        T_lift = T_grasp.copy()
+        for k in range(1, n + 1):
+            T_lift = T_grasp.copy()
+            T_lift[2, 3] += (k / n) * cfg.lift_height
+            self._drive(T_lift)
+        held["lift"] = self._held(tgt)
+        # shake about the approach axis through the fingertip centre
+        c = T_lift[:3, 3] + TIP_OFFSET * T_lift[:3, 2]
+        amp = np.deg2rad(cfg.shake_angle_deg)
+        n = int(round(cfg.shake_cycles * cfg.shake_period / self.dt))
+        for k in range(1, n + 1):
+            th = amp * np.sin(2.0 * np.pi * k * self.dt / cfg.shake_period)
+            Rs = Rotation.from_rotvec(th * T_lift[:3, 2]).as_matrix()
+            T = np.eye(4)
+            T[:3, :3] = Rs @ T_lift[:3, :3]
+            T[:3, 3] = c + Rs @ (T_lift[:3, 3] - c)
+            self._drive(T)
+        held["shake"] = self._held(tgt)
+        # hold
+        for _ in range(int(round(cfg.hold_time / self.dt))):
+            self._drive(T_lift)
+        held["hold"] = self._held(tgt)
+        rise = float(sim.get_pose(tgt)[0][2] - z0)
+        if held["hold"] and rise >= cfg.min_rise:
+            reason = "success"
+        elif not held["close"]:
+            reason = "other_object" if self._held_other(tgt) else "missed"
+        elif not held["lift"]:
+            reason = "dropped_lift"
+        elif not held["shake"]:
+            reason = "dropped_shake"
+        elif not held["hold"]:
+            reason = "dropped_hold"
+        else:
+            reason = "not_lifted"
+        return TrialResult(reason == "success", reason, rise, closed_width, bool(touched), start_contact, opening,
+                           held, sorted(touched), target_shift, settle_shift, close_shift, close_turn)
+
+
+def run_trial(objects: Sequence[tuple[CatalogueObject | str, np.ndarray]] | CatalogueObject | str, t, R,
+              width: float, depth: float, target: int = 0, pose: np.ndarray | None = None,
+              cfg: TrialConfig | None = None) -> TrialResult:
+    """One trial in a fresh :class:`Sim`. ``objects`` is a list of (object or name, T_world_obj), or a
+    single object (or name) placed at ``pose`` (4x4 world; default: resting on the table at the origin
+    of the workspace, (0.5, 0) m, with its body frame axis-aligned)."""
+    if isinstance(objects, (str, CatalogueObject)):
+        o = get_object(objects) if isinstance(objects, str) else objects
+        if pose is None:
+            lo = o.mesh().bounds[0]
+            pose = pose_to_matrix(np.array([0.5, 0.0, -lo[2] + 1e-4]), np.array([0.0, 0.0, 0.0, 1.0]))
+        objects = [(o, pose)]
+    with GripperTrial(cfg) as trial:
+        return trial.run(objects, target, t, R, width, depth)

@@ -1,0 +1,58 @@
+"""Free-floating Panda hand trials (envs.gripper_trial): a box grasped across its faces is picked,
+a grasp beside it is not, and trials are deterministic."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from dyngrasp.objects import get_object
+from envs.gripper_trial import TIP_OFFSET, GripperTrial, hand_pose
+
+BOX = "proc_box_00"  # 5.3 x 3.8 x 5.8 cm, 58 g
+# top-down grasp closing across the 3.8 cm faces: approach -z, closing +y, height +x
+R_TOP = np.stack([[0.0, 0.0, -1.0], [0.0, 1.0, 0.0], [1.0, 0.0, 0.0]], axis=1)
+
+
+@pytest.fixture(scope="module")
+def trial():
+    with GripperTrial() as t:
+        yield t
+
+
+def _box_scene(x: float = 0.5):
+    o = get_object(BOX)
+    h = o.dims[2]
+    T = np.eye(4)
+    T[:3, 3] = [x, 0.0, h / 2 + 1e-4]
+    return o, T, h
+
+
+def test_hand_pose_puts_fingertips_on_grasp_point():
+    t = np.array([0.1, 0.2, 0.3])
+    T = hand_pose(t, R_TOP, 0.02)
+    assert np.allclose(T[:3, 3] + TIP_OFFSET * T[:3, 2], t + 0.02 * R_TOP[:, 0])
+    assert np.allclose(T[:3, 1], R_TOP[:, 1]) and np.isclose(np.linalg.det(T[:3, :3]), 1.0)
+
+
+def test_box_grasped_across_faces_succeeds(trial):
+    o, T, h = _box_scene()
+    t = T[:3, 3] + [0.0, 0.0, h / 2]  # grasp point on the top face, fingertips 2 cm below it
+    r = trial.run([(o, T)], 0, t, R_TOP, 0.06, 0.02)
+    assert r.success, r
+    assert r.reason == "success" and r.rise > 0.09
+    assert abs(r.width - o.dims[1]) < 0.004  # the fingers stop on the faces
+    # closing across the 5.3 cm faces (hand turned 90 degrees about the approach) works as well
+    R90 = np.stack([[0.0, 0.0, -1.0], [1.0, 0.0, 0.0], [0.0, -1.0, 0.0]], axis=1)
+    assert trial.run([(o, T)], 0, t, R90, 0.075, 0.02).success
+    # deterministic: the same trial gives the same result
+    r2 = trial.run([(o, T)], 0, t, R_TOP, 0.06, 0.02)
+    assert r2.to_dict() == r.to_dict()
+
+
+def test_grasp_beside_object_fails(trial):
+    o, T, h = _box_scene()
+    t = T[:3, 3] + [0.10, 0.0, h / 2]  # 10 cm beside the box
+    r = trial.run([(o, T)], 0, t, R_TOP, 0.06, 0.02)
+    assert not r.success
+    assert r.reason == "missed" and r.width < 0.005 and abs(r.rise) < 0.01
