@@ -43,3 +43,4 @@ clutter:
   workspace: 0.5                # m, side of the square
   centre: [0.5, 0.0]
   max_attempts: 15
+  spawn: stack                  # stack (objects placed just above what is below) | drop (from 6-50 cm)

@@ -196,9 +196,12 @@ class ClutterConfig:
     workspace: float
     centre: tuple[float, float]
     max_attempts: int
+    spawn: str = "stack"  # stack | drop (see envs/tasks/clutter.py)
 
     def validate(self) -> None:
         _positive(self, "min_objects", "max_objects", "workspace", "max_attempts")
+        if self.spawn not in ("stack", "drop"):
+            raise ConfigError(f"clutter.spawn must be 'stack' or 'drop', got {self.spawn!r}")
         if self.min_objects > self.max_objects:
             raise ConfigError("clutter.min_objects must be <= clutter.max_objects")
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import time
 from typing import Any
 
@@ -89,13 +90,17 @@ class GraspEnv(gym.Env, EzPickle):
     def _settle(self) -> None:
         """Let dropped objects come to rest before time 0 (the movers hold still): at most
         ``task.settle_time`` seconds, stopping early once every object is slower than 1 cm/s."""
-        chunk = self.substeps
-        max_chunks = int(np.ceil(self.task.settle_time * self.cfg.sim.physics_hz / chunk))
-        for k in range(max_chunks):
-            for _ in range(chunk):
-                self.sim.step()
-            if k >= 3 and self.task.at_rest(0.01):
-                break
+        hz = self.task.settle_hz or self.cfg.sim.physics_hz
+        chunk = max(1, int(round(hz / self.cfg.sim.control_hz)))
+        max_chunks = int(np.ceil(self.task.settle_time * hz / chunk))
+        with contextlib.ExitStack() as stack:
+            if hz != self.cfg.sim.physics_hz:
+                stack.enter_context(self.sim.time_step(hz))
+            for k in range(max_chunks):
+                for _ in range(chunk):
+                    self.sim.step()
+                if k >= 3 and self.task.at_rest(0.01):
+                    break
         self.sim.time = 0.0
 
     def step(self, action):

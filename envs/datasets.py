@@ -127,7 +127,8 @@ def render_clutter_scene(objects: str | list[str], seed: int,
     import envs  # noqa: F401  (registers the ids)
 
     env = gym.make("ClutterGrasp-v0", obs_mode="state", objects=objects if isinstance(objects, str) else "seen",
-                   camera={"width": min(width, 160), "height": min(height, 90)})
+                   camera={"width": min(width, 160), "height": min(height, 90)},
+                   clutter={"spawn": "drop"})  # the rule the published test scenes were made with
     try:
         u = env.unwrapped
         if not isinstance(objects, str):

@@ -17,13 +17,40 @@ envs' table (top plane at world z = 0, friction 0.6, as ``envs/tasks/base.py`` b
    from its origin, so the hand is placed with its fingertip centre on ``c = t + depth * x``.
 3. *Approach*: the fingers are set open at the grasp width (at most 0.08 m, the Panda's opening) and
    the hand starts ``approach_distance`` (0.10 m) back along the approach axis, then moves in a
-   straight line to the grasp pose at ``approach_speed``. Contacts are not an abort: whatever the
-   hand touches on the way is simulated (``approach_contact`` records it).
+   straight line to the grasp pose at ``approach_speed``. The trial does not stop on contact: what the
+   hand touches on the way is simulated and recorded (``touched``, and the peak normal force on the
+   target, the other objects and the table in ``approach_force``).
 4. *Close* the fingers (force limit), until they stop moving (at most ``close_time``).
 5. *Lift* 0.10 m straight up, *shake* ``shake_cycles`` sinusoidal cycles of +-45 degrees about the
    approach axis through the fingertip centre (``shake_period`` s each), then *hold* 1 s.
-6. *Success*: the target touches both fingers (positive normal force on each finger link, the envs'
-   "held" rule) and has risen at least ``min_rise`` (0.05 m) above where it started.
+6. *Success*: all of these hold.
+   - No approach contact (palm or fingers, with anything: target, other object, table) above
+     ``approach_force_limit`` (20 N). Otherwise the reason is ``collision``.
+   - The target touches both fingers (positive normal force on each finger link, the envs' "held"
+     rule).
+   - The target has risen at least ``min_rise`` (0.05 m) above where it started.
+
+   ``lifted`` is the physical outcome without the collision rule.
+
+Why the collision rule: a constraint of ``constraint_force`` (500 N) carries the free-floating hand,
+so without the rule it pushes objects aside and presses into the table. In the first runs of
+``benchmarks/physics_agreement.py``, grasps that the evaluator marks as colliding "succeeded" that
+way, after approach contacts of 30-530 N. A real Panda stops instead: 20 N is its default Cartesian
+collision-reflex threshold (franka_ros ``franka_control_node.yaml``,
+``lower/upper_force_thresholds_nominal``). GraspNet also counts a colliding grasp as a failure.
+Light brushes of a finger along the target, at 1-8 N, stay allowed. ``approach_shift_limit``
+(off by default) additionally fails a grasp whose target the approach pushed further than the limit.
+
+Contacts: the fingers are set up as on the envs' robot: lateral friction ``finger_friction`` (1.2),
+``spinning_friction`` 0.03, ``frictionAnchor``, and the stiff pads of ``envs/robot.py``. PyBullet
+multiplies the two bodies' friction coefficients, so against a catalogue object (friction 0.8) the
+effective coefficient is 0.96: a sliding-box test put the slip threshold at the product, with the
+anchor or without it. ``contact_friction`` sets the effective coefficient directly: the finger friction becomes
+``contact_friction / object friction``. The friction anchors stay on by default because, without
+them, PyBullet lets grasps creep. With anchors off, 10 of 40 grasps that the evaluator scores
+mu <= 0.8 failed (2 with anchors), dropped during the lift or shake, although Coulomb friction
+(40 N squeeze, 0.96) holds their 30-400 g with a ~20x margin. The anchors did not favour the grasps
+that the evaluator scores -1 (16 of 20 held with anchors, 13 of 20 without).
 
 Physics: 480 Hz with 30 solver iterations (see :class:`TrialConfig`; the envs' 240 Hz / 10 iterations
 do not converge the squeeze of the coupled fingers). Each trial resets the world (:meth:`Sim.reset`),
@@ -57,8 +84,10 @@ TIP_OFFSET = 0.0584 + 0.0538
 FINGER_JOINTS = [0, 1]  # in the hand-only URDF: panda_finger_joint1, panda_finger_joint2
 FINGER_LINKS = [0, 1]
 HAND = "hand"
-#: Outcome names: success, or the first phase after which the target was not held.
-REASONS = ("success", "missed", "other_object", "dropped_lift", "dropped_shake", "dropped_hold", "not_lifted")
+#: Outcome names: success; collision (an approach contact above the force limit) or pushed (the target
+#: moved more than the shift limit in the approach); else the first phase after which the target was not held.
+REASONS = ("success", "collision", "pushed", "missed", "other_object", "dropped_lift", "dropped_shake",
+           "dropped_hold", "not_lifted")
 
 _HAND_URDF: str | None = None
 
@@ -115,6 +144,11 @@ class TrialConfig:
     hold_time: float = 1.0  # s
     min_rise: float = 0.05  # m, the target must rise this much
     settle_time: float = 0.5  # s of physics for the objects alone before the hand appears
+    friction_anchor: bool = True  # the finger links' frictionAnchor (envs/robot.py sets it)
+    spinning_friction: float = 0.03  # the finger links' spinningFriction (envs/robot.py)
+    contact_friction: float | None = None  # effective finger-target friction (None: finger_friction x object's)
+    approach_force_limit: float | None = 20.0  # N: any approach contact above it fails ("collision"); None: off
+    approach_shift_limit: float | None = None  # m: the target pushed further than this in the approach fails; None: off
 
     def resolved(self) -> TrialConfig:
         cfg = load_config("clutter")
@@ -134,6 +168,12 @@ class TrialResult:
     table) before the fingers closed; ``start_contact``: already at the pre-grasp pose;
     ``held_after`` per phase (close, lift, shake, hold); ``opening`` (m) the opening used;
     ``touched``: what the hand touched during the approach (``target``, ``other``, ``table``);
+    ``approach_force``: the peak total normal force (N) of the hand on each of those in the approach;
+    ``approach_lag`` (m): how far the hand base was from the grasp pose at the end of the approach
+    (blocked by an obstacle); ``lifted``: the target was held and risen at the end, whatever the
+    collision rule says; ``contact_depth`` (m, per finger, None if no contact): the force-weighted
+    position of the finger-target contacts along the approach axis relative to the fingertip
+    centre after closing (negative = toward the palm);
     ``target_shift`` (m): how far the target moved during the approach; ``settle_shift`` (m): how far
     it moved while the scene settled (the grasp moves with it); ``close_shift`` (m) and ``close_turn``
     (degrees): how far the target moved and turned while the fingers closed."""
@@ -151,6 +191,10 @@ class TrialResult:
     settle_shift: float = 0.0
     close_shift: float = 0.0
     close_turn: float = 0.0
+    lifted: bool = False
+    approach_force: dict[str, float] = field(default_factory=dict)
+    approach_lag: float = 0.0
+    contact_depth: list[float | None] = field(default_factory=list)
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -207,14 +251,22 @@ class GripperTrial:
             sim.step()
         return names
 
-    def _build_hand(self, T_hand: np.ndarray, opening: float) -> None:
+    def finger_friction_for(self, obj: CatalogueObject) -> float:
+        """The fingers' lateral friction: PyBullet multiplies the two bodies' coefficients, so with
+        ``contact_friction`` set the fingers get ``contact_friction / obj.friction``."""
+        cfg = self.cfg
+        if cfg.contact_friction is None:
+            return float(cfg.finger_friction)
+        return float(cfg.contact_friction) / float(obj.friction)
+
+    def _build_hand(self, T_hand: np.ndarray, opening: float, finger_friction: float) -> None:
         sim, cfg = self.sim, self.cfg
         with sim.no_rendering():
             sim.load_urdf(HAND, hand_urdf(), T_hand[:3, 3], _quat(T_hand[:3, :3]))
         sim.reset_joints(HAND, FINGER_JOINTS, [opening / 2.0] * 2)
         for link in FINGER_LINKS:
-            sim.change_dynamics(HAND, link, lateralFriction=cfg.finger_friction, spinningFriction=0.03,
-                                frictionAnchor=True, **_FINGER_CONTACT)
+            sim.change_dynamics(HAND, link, lateralFriction=finger_friction, spinningFriction=cfg.spinning_friction,
+                                frictionAnchor=cfg.friction_anchor, **_FINGER_CONTACT)
         sim.create_gear_constraint("fingers", HAND, FINGER_JOINTS[0], FINGER_JOINTS[1])
         sim.create_fixed_constraint("hand", HAND, T_hand[:3, 3], _quat(T_hand[:3, :3]),
                                     max_force=cfg.constraint_force)
@@ -241,9 +293,15 @@ class GripperTrial:
         others = {b for (_, b) in c if b.startswith("object_") and b != target}
         return any(all(c.get((link, b), 0.0) > 0.0 for link in FINGER_LINKS) for b in others)
 
+    def _touch_forces(self, target: str) -> dict[str, float]:
+        """Total normal force (N) of the hand (palm and fingers) on the target, the other objects and the table."""
+        out = {"target": 0.0, "other": 0.0, "table": 0.0}
+        for (_, b), f in self.sim.contact_summary(HAND).items():
+            out["target" if b == target else "table" if b == "table" else "other"] += f
+        return out
+
     def _touched(self, target: str) -> set[str]:
-        return {"target" if b == target else "table" if b == "table" else "other"
-                for (_, b), f in self.sim.contact_summary(HAND).items() if f > 0.0}
+        return {k for k, f in self._touch_forces(target).items() if f > 0.0}
 
     # ------------------------------------------------------------------ the trial
     def run(self, objects: Sequence[tuple[CatalogueObject | str, np.ndarray]], target: int, t: np.ndarray,
@@ -263,19 +321,25 @@ class GripperTrial:
         a = T_grasp[:3, 2]
         T0 = T_grasp.copy()
         T0[:3, 3] -= cfg.approach_distance * a
-        self._build_hand(T0, opening)
+        tobj = objects[target][0]
+        self._build_hand(T0, opening, self.finger_friction_for(get_object(tobj) if isinstance(tobj, str) else tobj))
         p0 = sim.get_pose(tgt)[0]
         z0 = p0[2]
         touched = self._touched(tgt)
         start_contact = bool(touched)
+        force = dict.fromkeys(("target", "other", "table"), 0.0)
         # approach
         n = max(1, int(round(cfg.approach_distance / cfg.approach_speed / self.dt)))
         for k in range(1, n + 1):
             T = T0.copy()
             T[:3, 3] += (k / n) * cfg.approach_distance * a
             self._drive(T)
-            touched |= self._touched(tgt)
+            f = self._touch_forces(tgt)
+            touched |= {b for b, v in f.items() if v > 0.0}
+            force = {b: max(force[b], f[b]) for b in force}
         target_shift = float(np.linalg.norm(sim.get_pose(tgt)[0] - p0))
+        p_hand = sim.get_pose(HAND)[0]
+        lag = float(np.linalg.norm(p_hand - T_grasp[:3, 3]))
         # close until the fingers stop (or close_time)
         T_before = pose_to_matrix(*sim.get_pose(tgt))
         self._fingers(0.0)
@@ -292,6 +356,12 @@ class GripperTrial:
         close_shift = float(np.linalg.norm(T_after[:3, 3] - T_before[:3, 3]))
         close_turn = float(np.rad2deg(Rotation.from_matrix(T_after[:3, :3] @ T_before[:3, :3].T).magnitude()))
         held = {"close": self._held(tgt)}
+        tips = T_grasp[:3, 3] + TIP_OFFSET * a  # commanded fingertip centre
+        contact_depth = []
+        for link in FINGER_LINKS:
+            cs = [cp for cp in sim.contacts(HAND, tgt, link_a=link) if cp.force > 0.0]
+            fw = sum(cp.force for cp in cs)
+            contact_depth.append(float(sum(cp.force * (cp.position - tips) @ a for cp in cs) / fw) if fw > 0 else None)
         # lift
         n = max(1, int(round(cfg.lift_height / cfg.lift_speed / self.dt)))
         T_lift = T_grasp.copy()
@@ -317,7 +387,15 @@ class GripperTrial:
             self._drive(T_lift)
         held["hold"] = self._held(tgt)
         rise = float(sim.get_pose(tgt)[0][2] - z0)
-        if held["hold"] and rise >= cfg.min_rise:
+        lifted = bool(held["hold"] and rise >= cfg.min_rise)
+        lim = cfg.approach_force_limit
+        blocked = lim is not None and max(force.values()) > lim
+        pushed = cfg.approach_shift_limit is not None and target_shift > cfg.approach_shift_limit
+        if blocked:
+            reason = "collision"
+        elif pushed:
+            reason = "pushed"
+        elif lifted:
             reason = "success"
         elif not held["close"]:
             reason = "other_object" if self._held_other(tgt) else "missed"
@@ -330,7 +408,8 @@ class GripperTrial:
         else:
             reason = "not_lifted"
         return TrialResult(reason == "success", reason, rise, closed_width, bool(touched), start_contact, opening,
-                           held, sorted(touched), target_shift, settle_shift, close_shift, close_turn)
+                           held, sorted(touched), target_shift, settle_shift, close_shift, close_turn, lifted,
+                           force, lag, contact_depth)
 
 
 def run_trial(objects: Sequence[tuple[CatalogueObject | str, np.ndarray]] | CatalogueObject | str, t, R,

@@ -89,9 +89,10 @@ class HandoverGraspEnv(GraspEnv):
 class ClutterGraspEnv(GraspEnv):
     __doc__ = """Clear a cluttered workspace.
 
-    **Description**: 6-12 objects are dropped at random poses into a 50 x 50 cm
-    workspace centred at (0.5, 0) m and settle (until all move slower than 1 cm/s, at most
-    1 s) before time 0. Every close of
+    **Description**: 6-12 objects at random positions and orientations in a 50 x 50 cm
+    workspace centred at (0.5, 0) m, each placed 3 mm above the table or the objects under
+    it (``clutter.spawn="stack"``; ``"drop"`` releases them from 6-50 cm), settle (until all
+    move slower than 1 cm/s, at most 1 s) before time 0. Every close of
     the gripper starts an attempt; an object that meets the success rule is removed
     (a successful attempt); opening the gripper ends a failed one. Success: the
     workspace is clear. ``missed``: objects remain after ``clutter.max_attempts`` (15);

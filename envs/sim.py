@@ -107,6 +107,16 @@ class Sim:
             if self.gui:
                 self.client.configureDebugVisualizer(pb.COV_ENABLE_RENDERING, 1)
 
+    @contextlib.contextmanager
+    def time_step(self, hz: float) -> Iterator[None]:
+        """Step at ``hz`` instead of ``physics_hz`` inside the block (``time`` does not advance
+        correctly there: callers reset it)."""
+        self.client.setPhysicsEngineParameter(fixedTimeStep=1.0 / hz)
+        try:
+            yield
+        finally:
+            self.client.setPhysicsEngineParameter(fixedTimeStep=1.0 / self.physics_hz)
+
     def step(self) -> None:
         """Advance one physics step (1 / physics_hz seconds)."""
         self.client.stepSimulation()

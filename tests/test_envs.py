@@ -291,3 +291,43 @@ def test_nan_and_bad_actions():
 def test_non_json_kwarg_is_rejected():
     with pytest.raises(ConfigError, match="JSON"):
         gym.make("ConveyorGrasp-v0", objects=object())
+
+
+def test_resting_rotation_lays_a_hull_face_flat():
+    from scipy.spatial.transform import Rotation
+
+    from dyngrasp.objects import CatalogueObject
+    from envs.tasks.clutter import resting_rotation
+
+    box = CatalogueObject(name="test_box", split="novel", kind="box", dims=(0.10, 0.06, 0.03))
+    v0 = box.mesh().vertices
+    for seed in range(10):
+        rot = Rotation.random(random_state=seed)
+        rest = resting_rotation(box, rot)
+        z = rest.apply(v0)[:, 2]
+        assert (z < z.min() + 1e-9).sum() == 4  # a whole face on the support
+        # the smallest tilt: the yaw of the object's long axis is kept (up to the tilt)
+        assert rest.magnitude() >= 0 and (rest * rot.inv()).magnitude() <= np.pi / 2 + 1e-9
+
+
+def test_clutter_stack_spawn_settles_quickly_and_test_scenes_keep_drop():
+    env = gym.make("ClutterGrasp-v0", obs_mode="state")
+    u = env.unwrapped
+    steps = {"n": 0}
+    orig = u.sim.step
+
+    def counted() -> None:
+        steps["n"] += 1
+        orig()
+
+    u.sim.step = counted
+    env.reset(seed=3)
+    assert u.cfg.scene.spawn == "stack"
+    assert steps["n"] < 120  # at 120 Hz: at rest before the 1 s cap
+    assert u.task.at_rest(0.01)
+    env.close()
+    import inspect
+
+    from envs import datasets
+
+    assert '"spawn": "drop"' in inspect.getsource(datasets.render_clutter_scene)

@@ -71,6 +71,7 @@ class Task(ABC):
 
     scene = ""
     settle_time = 0.25  # s of physics before time 0 (objects settle; movers hold still)
+    settle_hz: float | None = None  # physics rate of the settling (None: sim.physics_hz)
 
     def __init__(self, cfg: EnvConfig, sim: Sim, robot: Panda, renderer: RaycastRenderer) -> None:
         self.cfg, self.sim, self.robot, self.renderer = cfg, sim, robot, renderer
