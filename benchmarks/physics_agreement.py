@@ -1,7 +1,7 @@
 """Does the AP metric agree with physics? Evaluated grasps executed with a free-floating Panda hand.
 
     python benchmarks/physics_agreement.py [--scenes 20] [--per-bucket 80] [--seed 0]
-        [--detectors oracle heuristic] [--single-object] [--out out.json] [--plot out.png]
+        [--detectors oracle heuristic] [--single-object] [--force-limit 20] [--out out.json] [--plot out.png]
 
 1. *Pool*: on the first ``--scenes`` seen test scenes (:class:`envs.datasets.TestSet`, 4 views each),
    each detector (:func:`dyngrasp.evaluation.ap.make_detector`) predicts grasps per view and
@@ -15,8 +15,13 @@
 3. *Execute* each with :mod:`envs.gripper_trial` (approach 10 cm, close, lift 10 cm, shake +-45 degrees
    about the approach axis, hold 1 s) in the *whole scene* (every object of the test scene at its pose,
    the table; a colliding grasp meets its obstacle) or, with ``--single-object``, the target alone.
-4. Print per bucket: n, physical success % and the Wilson 95 % interval, also per -1 kind and detector;
-   write all trials to ``--out`` (JSON) and a bar plot to ``--plot`` (PNG).
+   An approach contact above ``--force-limit`` N (default 20, the Panda's collision reflex; ``0`` = off)
+   fails the grasp as ``collision`` (see :mod:`envs.gripper_trial`).
+4. Print per bucket: n, successes, physical success % and the Wilson 95 % interval, the trials held
+   after the lift whatever the collision rule (``lifted``) and the failure reasons, also per -1 kind
+   and detector. The same trials are also bucketed by the evaluator's ``pads=True`` score and by
+   ``empty_thresh=1`` (an experimental empty rule: only a closing region without any model point is
+   empty). Write all trials to ``--out`` (JSON) and a bar plot to ``--plot`` (PNG).
 """
 
 from __future__ import annotations
@@ -151,20 +156,25 @@ def execute(chosen: list[dict], single_object: bool, views: int, scenes: int, pr
                 Path(partial).write_text(json.dumps(chosen[:k + 1]))
 
 
-def summarize(chosen: list[dict], detectors: list[str], pads: bool = False) -> list[dict[str, Any]]:
-    """Rows per bucket (and -1 kind, and detector) of the evaluator's score: ``pads=False`` the default
-    central-line contact model (graspnetAPI's), ``pads=True`` eval_image's ``pads=True`` model."""
+SCORINGS = {"default": ("bucket", "kind"), "pads": ("bucket_pads", "kind_pads"), "empty1": ("bucket_e1", "kind_e1")}
+
+
+def summarize(chosen: list[dict], detectors: list[str], scoring: str = "default") -> list[dict[str, Any]]:
+    """Rows per bucket (and -1 kind, and detector) of the evaluator's score: ``default`` the
+    central-line contact model (graspnetAPI's, the AP table's), ``pads`` eval_image's ``pads=True``
+    model, ``empty1`` the default with ``empty_thresh=1``."""
     from dyngrasp.evaluation.stats import wilson_interval
 
-    bk, kk = ("bucket_pads", "kind_pads") if pads else ("bucket", "kind")
+    bk, kk = SCORINGS[scoring]
 
     def row(label: str, items: list[dict]) -> dict[str, Any]:
         n = len(items)
         k = sum(1 for c in items if c["trial"]["success"])
         lo, hi = wilson_interval(k, n)
         reasons = Counter(c["trial"]["reason"] for c in items if not c["trial"]["success"])
+        lifted = sum(1 for c in items if c["trial"].get("lifted", c["trial"]["success"]))
         return {"bucket": label, "n": n, "successes": k, "success": k / n if n else None, "ci95": [lo, hi],
-                "failures": dict(reasons.most_common())}
+                "lifted": lifted, "failures": dict(reasons.most_common())}
 
     rows = []
     for b in BUCKETS:
@@ -177,6 +187,32 @@ def summarize(chosen: list[dict], detectors: list[str], pads: bool = False) -> l
         for b in BUCKETS:
             rows.append(row(f"{b} {d}", [c for c in chosen if c[bk] == b and c["detector"] == d]))
     return rows
+
+
+def _kind(mu: float, c: dict) -> str:
+    return "" if mu > 0 else ("collision" if c["collision"] else "empty" if c["empty"] else "no_fc")
+
+
+def add_empty1_scores(chosen: list[dict], scenes: int, views: int) -> None:
+    """Score the trials with ``grasp_scores(..., empty_thresh=1)`` (``mu_e1``, ``bucket_e1``, ``kind_e1``)."""
+    from dyngrasp.evaluation.ap import grasp_scores
+    from dyngrasp.geometry import invert_transform
+    from dyngrasp.grasps import GraspSet
+    from envs.datasets import TestSet
+
+    ts = TestSet("seen", scenes=scenes, views=views)
+    for c in chosen:
+        if "mu_e1" in c:
+            continue
+        scene = ts[c["scene"]]
+        g = GraspSet(np.array([c["t"]]), np.array([c["R"]]), np.array([c["width"]]), np.array([c["depth"]]),
+                     np.array([c["confidence"]]), frame="world")
+        g = g.transformed(invert_transform(scene["T_world_cam"][c["view"]]), "camera")
+        sc = grasp_scores(g, scene, c["view"], empty_thresh=1)
+        mu = float(sc["mu"][0])
+        c["mu_e1"], c["bucket_e1"] = mu, bucket_of(mu)
+        c["kind_e1"] = "" if mu > 0 else ("collision" if sc["collision"][0] else "empty" if sc["empty"][0]
+                                          else "no_fc")
 
 
 def add_pads_scores(chosen: list[dict], scenes: int, views: int) -> None:
@@ -200,18 +236,19 @@ def add_pads_scores(chosen: list[dict], scenes: int, views: int) -> None:
                                "the test scenes changed")
         mp = float(sc[True]["mu"][0])
         c["mu_pads"], c["bucket_pads"] = mp, bucket_of(mp)
-        c["kind_pads"] = "" if mp > 0 else ("collision" if c["collision"] else "empty" if c["empty"] else "no_fc")
+        c["kind_pads"] = _kind(mp, c)
 
 
 def print_table(rows: list[dict[str, Any]]) -> str:
-    lines = ["| bucket | n | physical success | Wilson 95 % CI | failures |", "|---|---|---|---|---|"]
+    lines = ["| bucket | n | successes | physical success | Wilson 95 % CI | lifted (no collision rule) | failures |",
+             "|---|---|---|---|---|---|---|"]
     for r in rows:
         if not r["n"]:
-            lines.append(f"| {r['bucket']} | 0 | - | - | |")
+            lines.append(f"| {r['bucket']} | 0 | - | - | - | - | |")
             continue
         fails = ", ".join(f"{k} {v}" for k, v in r["failures"].items())
-        lines.append(f"| {r['bucket']} | {r['n']} | {100 * r['success']:.1f} % | "
-                     f"{100 * r['ci95'][0]:.1f}-{100 * r['ci95'][1]:.1f} % | {fails} |")
+        lines.append(f"| {r['bucket']} | {r['n']} | {r['successes']} | {100 * r['success']:.1f} % | "
+                     f"{100 * r['ci95'][0]:.1f}-{100 * r['ci95'][1]:.1f} % | {r.get('lifted', '-')} | {fails} |")
     text = "\n".join(lines)
     print(text)
     return text
@@ -273,6 +310,9 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     ap.add_argument("--pool-cache", default=None,
                     help="JSON file for the scored pool: reused when its key (detectors, scenes, views, seed, "
                          "test-set fingerprint) matches, else written")
+    ap.add_argument("--force-limit", type=float, default=20.0,
+                    help="N: an approach contact above it fails the grasp as 'collision' (0 = off; default 20, "
+                         "the Panda's collision reflex)")
     ap.add_argument("--physics-hz", type=float, default=None, help="override the trial's physics rate")
     ap.add_argument("--solver-iterations", type=int, default=None, help="override the trial's solver iterations")
     ap.add_argument("--rescore", default=None, metavar="JSON",
@@ -285,11 +325,12 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     from envs.datasets import scene_fingerprint
     from envs.gripper_trial import TrialConfig
 
-    tcfg = TrialConfig()
+    tcfg = TrialConfig(approach_force_limit=args.force_limit if args.force_limit > 0 else None)
     if args.physics_hz is not None:
         tcfg.physics_hz = args.physics_hz
     if args.solver_iterations is not None:
         tcfg.solver_iterations = args.solver_iterations
+    trial_config = dict(tcfg.resolved().__dict__)  # resolved before the trials: a config error fails early
     t0 = time.perf_counter()
     progress = not args.no_progress
     key = {"detectors": args.detectors, "scenes": args.scenes, "views": args.views, "seed": args.seed,
@@ -315,7 +356,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     mode = "single object" if args.single_object else "whole scene"
     print(f"\n{len(chosen)} grasps executed ({mode}) in {time.perf_counter() - t0 - t_pool:.0f} s "
           f"(pool {t_pool:.0f} s)")
-    out = {"args": vars(args), "mode": mode, "testset": key["testset"], "trial_config": tcfg.resolved().__dict__,
+    out = {"args": vars(args), "mode": mode, "testset": key["testset"], "trial_config": trial_config,
            "pool_counts": {f"{b} {k}".strip(): n for (b, k), n in counts.items()}, "trials": chosen,
            "wall_time_s": time.perf_counter() - t0}
     return report(out, args)
@@ -324,14 +365,20 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
 def report(out: dict[str, Any], args: argparse.Namespace) -> dict[str, Any]:
     """Print and store the tables of ``out["trials"]`` for both contact models; plot the default one."""
     chosen, detectors = out["trials"], out["args"]["detectors"]
+    a = out["args"]
+    add_empty1_scores(chosen, a["scenes"], a["views"])
     rows = summarize(chosen, detectors)
-    rows_pads = summarize(chosen, detectors, pads=True)
+    rows_pads = summarize(chosen, detectors, "pads")
+    rows_e1 = summarize(chosen, detectors, "empty1")
     print(f"\nBuckets by the AP evaluator's default score (central-line contacts, graspnetAPI's model), "
           f"{out['mode']}:\n")
     table = print_table(rows)
     print("\nThe same trials bucketed by eval_image(pads=True) (contacts on the finger pads):\n")
     table_pads = print_table(rows_pads)
-    out.update(rows=rows, table=table, rows_pads=rows_pads, table_pads=table_pads)
+    print("\nThe same trials bucketed with eval_image(empty_thresh=1) (empty only without any model point):\n")
+    table_e1 = print_table(rows_e1[:len(BUCKETS) + len(FAIL_KINDS)])
+    out.update(rows=rows, table=table, rows_pads=rows_pads, table_pads=table_pads, rows_empty1=rows_e1,
+               table_empty1=table_e1)
     Path(args.out).write_text(json.dumps(out, indent=1))
     plot(rows, args.plot or str(Path(args.out).with_suffix(".png")), rows_pads)
     return out

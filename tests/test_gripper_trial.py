@@ -1,5 +1,6 @@
 """Free-floating Panda hand trials (envs.gripper_trial): a box grasped across its faces is picked,
-a grasp beside it is not, and trials are deterministic."""
+a grasp beside it is not, a grasp whose finger lands on a neighbour is a collision, and trials are
+deterministic."""
 
 from __future__ import annotations
 
@@ -7,7 +8,7 @@ import numpy as np
 import pytest
 
 from dyngrasp.objects import get_object
-from envs.gripper_trial import TIP_OFFSET, GripperTrial, hand_pose
+from envs.gripper_trial import TIP_OFFSET, GripperTrial, TrialConfig, hand_pose
 
 BOX = "proc_box_00"  # 5.3 x 3.8 x 5.8 cm, 58 g
 # top-down grasp closing across the 3.8 cm faces: approach -z, closing +y, height +x
@@ -40,7 +41,9 @@ def test_box_grasped_across_faces_succeeds(trial):
     t = T[:3, 3] + [0.0, 0.0, h / 2]  # grasp point on the top face, fingertips 2 cm below it
     r = trial.run([(o, T)], 0, t, R_TOP, 0.06, 0.02)
     assert r.success, r
-    assert r.reason == "success" and r.rise > 0.09
+    assert r.reason == "success" and r.rise > 0.09 and r.lifted
+    assert max(r.approach_force.values()) < 20.0  # nothing but light brushes on the way
+    assert all(d is not None and -0.03 < d < 0.005 for d in r.contact_depth)  # on the pads, near the tips
     assert abs(r.width - o.dims[1]) < 0.004  # the fingers stop on the faces
     # closing across the 5.3 cm faces (hand turned 90 degrees about the approach) works as well
     R90 = np.stack([[0.0, 0.0, -1.0], [1.0, 0.0, 0.0], [0.0, -1.0, 0.0]], axis=1)
@@ -56,3 +59,18 @@ def test_grasp_beside_object_fails(trial):
     r = trial.run([(o, T)], 0, t, R_TOP, 0.06, 0.02)
     assert not r.success
     assert r.reason == "missed" and r.width < 0.005 and abs(r.rise) < 0.01
+
+
+def test_finger_landing_on_neighbour_is_a_collision(trial):
+    o, T, h = _box_scene()
+    T2 = T.copy()
+    T2[1, 3] = 0.055  # a second box beside it: the +y finger comes down on its top
+    t = T[:3, 3] + [0.0, 0.0, h / 2]
+    r = trial.run([(o, T), (o, T2)], 0, t, R_TOP, 0.06, 0.02)
+    assert not r.success and r.reason == "collision"
+    assert r.approach_force["other"] > 20.0 and "other" in r.touched
+    # without the 20 N rule the trial reports whatever the pushing hand achieved, never "collision"
+    with GripperTrial(TrialConfig(approach_force_limit=None)) as free:
+        r2 = free.run([(o, T), (o, T2)], 0, t, R_TOP, 0.06, 0.02)
+    assert r2.reason != "collision" and r2.success == r2.lifted
+    assert r2.approach_force == r.approach_force  # the rule only judges, the physics is the same

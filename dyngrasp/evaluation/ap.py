@@ -187,12 +187,15 @@ def precision_at_k(scores: np.ndarray, mus: Sequence[float] = MU_LIST, top_k: in
 
 # ---------------------------------------------------------------------- per image
 def eval_image(grasps: GraspSet, scene: dict[str, Any], view: int, *, pads: bool = False,
-               return_details: bool = False):
+               return_details: bool = False, empty_thresh: int = EMPTY_THRESH):
     """Accuracy array (50, 6) (k = 1..50 by mu in ``MU_LIST``, fractions) of camera-frame ``grasps``
     on image ``view`` of ``scene`` (a dict from :func:`envs.datasets.build_test_scene`).
 
     ``pads=True`` also checks the finger pads and palm against the mesh in the force-closure step
-    (stricter than graspnetAPI's central-line contact model). With ``return_details`` also returns
+    (stricter than graspnetAPI's central-line contact model). ``empty_thresh``: a grasp with fewer
+    model points in its closing region is empty (graspnetAPI: 10; an experimental option, see
+    ``benchmarks/physics_agreement.py``: on our 3-10 cm objects at 8 mm voxels real fingertip grasps
+    have 4-9). With ``return_details`` also returns
     a dict with the evaluated grasps (``grasps``, camera frame, by descending confidence), their
     ``object`` index, ``collision``, ``empty`` and ``mu`` (-1 = failure).
     """
@@ -237,7 +240,7 @@ def eval_image(grasps: GraspSet, scene: dict[str, Any], view: int, *, pads: bool
         crop = scene_pts[((scene_pts > lo) & (scene_pts < hi)).all(axis=1)]
         gi = g[idx]
         col, inner = gripper_box_test(crop, gi.translations, gi.rotations, gi.widths, gi.depths)
-        empty = inner < EMPTY_THRESH
+        empty = inner < empty_thresh
         score = np.full(len(idx), -1.0)
         ok = ~(col | empty)
         if ok.any():
@@ -259,12 +262,14 @@ def eval_image(grasps: GraspSet, scene: dict[str, Any], view: int, *, pads: bool
     return acc
 
 
-def grasp_scores(grasps: GraspSet, scene: dict[str, Any], view: int, *, pads: bool = False) -> dict[str, np.ndarray]:
+def grasp_scores(grasps: GraspSet, scene: dict[str, Any], view: int, *, pads: bool = False,
+                 empty_thresh: int = EMPTY_THRESH) -> dict[str, np.ndarray]:
     """Per-grasp scores of camera-frame ``grasps`` on image ``view`` of ``scene``, in input order: the
     steps of :func:`eval_image` that act on one grasp (width clip, nearest-model-point object, collision
     and empty test, force closure) without NMS or the top-k cut. Returns ``object`` (N,) int,
     ``collision`` and ``empty`` (N,) bool and ``mu`` (N,) (the smallest passing mu of ``MU_LIST``, -1 =
-    failure). On the grasps ``eval_image(..., return_details=True)`` returns it gives the same values."""
+    failure). On the grasps ``eval_image(..., return_details=True)`` returns it gives the same values
+    (with the same ``pads`` and ``empty_thresh``)."""
     n = len(grasps)
     out = {"object": np.full(n, -1, dtype=np.int64), "collision": np.zeros(n, bool), "empty": np.zeros(n, bool),
            "mu": np.full(n, -1.0)}
@@ -291,7 +296,7 @@ def grasp_scores(grasps: GraspSet, scene: dict[str, Any], view: int, *, pads: bo
         crop = scene_pts[((scene_pts > lo) & (scene_pts < hi)).all(axis=1)]
         gi = g[idx]
         col, inner = gripper_box_test(crop, gi.translations, gi.rotations, gi.widths, gi.depths)
-        empty = inner < EMPTY_THRESH
+        empty = inner < empty_thresh
         ok = ~(col | empty)
         out["collision"][idx], out["empty"][idx] = col, empty
         if ok.any():
