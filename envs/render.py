@@ -28,6 +28,7 @@ _LIGHT = np.array([0.3, 0.2, 0.93]) / np.linalg.norm([0.3, 0.2, 0.93])
 _AMBIENT = 0.45
 _BACKGROUND = np.array([200, 205, 215], dtype=np.uint8)
 _POOL: ThreadPoolExecutor | None = None
+_SMALL_BOX = 4096  # pixels: a moving part whose projected box is smaller is cast over the whole box
 
 
 def _pool() -> ThreadPoolExecutor:
@@ -66,6 +67,7 @@ class _Part:
         self.static = static
         self.scene, self.hull = _geometry(part)
         self.rgb = np.asarray(part.rgba[:3], dtype=float)
+        self.last: tuple | None = None  # (camera and pose key, pixel indices, cast result) of the last frame
 
 
 class RaycastRenderer:
@@ -134,14 +136,25 @@ class RaycastRenderer:
             self._nrm = np.empty((n, 3))  # only pixels a moving part claims this frame are read back
         nrm = self._nrm
         jobs = []
+        cam_key = (width, height, near, K.tobytes(), T_world_cam.tobytes())
         for i, p in enumerate(self._parts):
             if not p.static:
+                # a part that has not moved relative to the camera (a resting object) reuses its last cast
+                part_key = (cam_key, poses[i].tobytes())
+                if p.last is not None and p.last[0] == part_key:
+                    jobs.append((i, p.last[1], p.last[2]))
+                    continue
                 rays = self._rays(p, poses[i], T_world_cam, K, dirs, width, height, near)
+                p.last = None
                 if rays is not None:
                     jobs.append((i, rays[0], _pool().submit(self._run, p.scene, rays[1], rays[2])))
+                    p.last = (part_key, rays[0], jobs[-1][2])
         touched = np.zeros(n, dtype=bool)
-        for i, idx, fut in jobs:  # merged in part order: the image does not depend on thread timing
-            sel = self._merge(i, idx, *fut.result(), poses[i], near, z, seg, nrm)
+        for i, idx, res in jobs:  # merged in part order: the image does not depend on thread timing
+            if not isinstance(res, tuple):
+                res = res.result()
+                self._parts[i].last = (self._parts[i].last[0], idx, res)
+            sel = self._merge(i, idx, *res, poses[i], near, z, seg, nrm)
             if sel is not None:
                 touched[sel] = True
         rgb = rgb0.copy()
@@ -180,12 +193,16 @@ class RaycastRenderer:
             hi = np.minimum(np.ceil(uv.max(0)).astype(int) + 1, [width, height])
             if (hi <= lo).any():
                 return None
-            mask = np.zeros((hi[1] - lo[1], hi[0] - lo[0]), np.uint8)
-            hull2d = cv2.convexHull(np.round((uv - lo) * 4).astype(np.int32))
-            cv2.fillConvexPoly(mask, hull2d, 1, lineType=cv2.LINE_8, shift=2)
-            mask = cv2.dilate(mask, np.ones((3, 3), np.uint8))
-            vv, uu = np.nonzero(mask)
-            idx = (vv + lo[1]) * width + (uu + lo[0])
+            bw, bh = hi - lo
+            if bw * bh <= _SMALL_BOX:  # a small part: casting its whole box is cheaper than masking it
+                idx = ((np.arange(lo[1], hi[1]) * width)[:, None] + np.arange(lo[0], hi[0])[None, :]).ravel()
+            else:
+                mask = np.zeros((bh, bw), np.uint8)
+                hull2d = cv2.convexHull(np.round((uv - lo) * 4).astype(np.int32))
+                cv2.fillConvexPoly(mask, hull2d, 1, lineType=cv2.LINE_8, shift=2)
+                mask = cv2.dilate(mask, np.ones((3, 3), np.uint8))
+                vv, uu = np.nonzero(mask)
+                idx = (vv + lo[1]) * width + (uu + lo[0])
             if idx.size == 0:
                 return None
         T_part_cam = invert_transform(T_world_part) @ T_world_cam

@@ -84,6 +84,7 @@ class Sim:
         c.setGravity(0.0, 0.0, self.gravity)
         self._bodies.clear()
         self._constraints.clear()
+        self._com_inv: dict[int, np.ndarray | None] = {}
         self.time = 0.0
 
     def reset(self) -> None:
@@ -209,6 +210,7 @@ class Sim:
 
     def remove_body(self, name: str) -> None:
         uid = self._bodies.pop(name)
+        self._com_inv.pop(uid, None)  # PyBullet may give the id to the next body
         self.client.removeBody(uid)
 
     def set_color(self, name: str, link: int, rgba) -> None:
@@ -388,9 +390,12 @@ class Sim:
             if link < 0:
                 p, q = c.getBasePositionAndOrientation(uid)
                 T = _matrix(p, q)
-                dyn = c.getDynamicsInfo(uid, -1)
-                if any(abs(x) > 0 for x in dyn[3]) or abs(dyn[4][3]) < 1.0:
-                    T = T @ np.linalg.inv(_matrix(dyn[3], dyn[4]))  # COM frame -> base link frame
+                if uid not in self._com_inv:  # a body's inertial frame never changes
+                    dyn = c.getDynamicsInfo(uid, -1)
+                    offset = any(abs(x) > 0 for x in dyn[3]) or abs(dyn[4][3]) < 1.0
+                    self._com_inv[uid] = np.linalg.inv(_matrix(dyn[3], dyn[4])) if offset else None
+                if self._com_inv[uid] is not None:
+                    T = T @ self._com_inv[uid]  # COM frame -> base link frame
             else:
                 T = _matrix(states[link][4], states[link][5])
             out.append(T)
@@ -431,11 +436,13 @@ _PART_CACHE: dict[tuple, trimesh.Trimesh | None] = {}  # shared, read-only meshe
 
 
 def _matrix(p, q) -> np.ndarray:
-    from scipy.spatial.transform import Rotation
-
-    T = np.eye(4)
-    T[:3, :3] = Rotation.from_quat(q).as_matrix()
-    T[:3, 3] = p
+    """4x4 pose from a position and a unit quaternion (x, y, z, w), PyBullet's order."""
+    x, y, z, w = q
+    T = np.empty((4, 4))
+    T[0] = 1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w), p[0]
+    T[1] = 2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w), p[1]
+    T[2] = 2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y), p[2]
+    T[3] = 0.0, 0.0, 0.0, 1.0
     return T
 
 
