@@ -5,7 +5,8 @@
 Frame: view 0 of seen test scene 0 (640 x 360). For S in (32, 64) and every backend of
 ``dyngrasp.rngnet.detector.BACKENDS``: median over ``--repeats`` runs (after 2 warm-up runs) with 48
 centres, and the network's relative error against eager fp32 on the same patches. All rows are
-measured in one process, so compare them as ratios.
+measured in one process, so compare them as ratios. ``--threads`` sets torch's (and ONNX Runtime's) threads;
+the NumPy stages are single-threaded.
 """
 
 from __future__ import annotations
@@ -50,10 +51,11 @@ def main() -> int:
                 det.detect(frame)
                 times.append(det.last_timing)
             # network error vs eager on identical patches
-            from dyngrasp.rngnet.patches import extract_patches, source_map
+            from dyngrasp.rngnet.patches import gather_patches
 
-            c = torch.from_numpy(det.centres(frame)).float()
-            x = extract_patches(source_map(frame.rgb, frame.depth, frame.K), frame.K, c, det.gripper.w_ref, size)
+            depth, _ = det.preprocess(frame)
+            x = torch.from_numpy(gather_patches(frame.rgb, depth, frame.K, det.centres(frame), det.gripper.w_ref,
+                                                size))
             out = det._forward(x)
             if ref is None:
                 ref = out

@@ -185,28 +185,37 @@ class GraspSet:
 
 def grasp_nms(t: np.ndarray, R: np.ndarray, scores: np.ndarray, translation_thresh: float = 0.03,
               rotation_thresh: float = np.deg2rad(30.0), symmetric: bool = False) -> np.ndarray:
-    """Indices kept by greedy grasp NMS, in descending score order."""
-    order = np.argsort(-scores, kind="stable")
-    t, R = t[order], R[order]
-    alive = np.ones(len(order), dtype=bool)
-    keep = []
+    """Indices kept by greedy grasp NMS, in descending score order.
+
+    The pairwise closeness is computed in blocks (the rotation test trace(R_i^T R_j) is a dot product of the
+    flattened matrices, so a block is one matrix product), then the greedy pass only reads boolean rows."""
+    t = np.asarray(t, dtype=float).reshape(-1, 3)
+    n = len(t)
+    order = np.argsort(-np.asarray(scores, dtype=float), kind="stable")
+    if n == 0:
+        return np.zeros(0, dtype=np.int64)
+    t, Rf = t[order], np.asarray(R, dtype=float).reshape(n, 9)[order]
     cos_thr = np.cos(rotation_thresh)
     flip = np.diag([1.0, -1.0, -1.0])  # 180 degrees about the approach axis
-    for i in range(len(order)):
-        if not alive[i]:
-            continue
-        keep.append(order[i])
-        rest = np.nonzero(alive[i + 1:])[0] + i + 1
-        if rest.size == 0:
-            break
-        close_t = np.linalg.norm(t[rest] - t[i], axis=1) < translation_thresh
-        cand = rest[close_t]
-        if cand.size == 0:
-            continue
-        tr = np.einsum("ij,nij->n", R[i], R[cand])  # trace(R_i^T R_c)
-        close_r = (tr - 1.0) / 2.0 > cos_thr
+    Rflip = (Rf.reshape(n, 3, 3) @ flip).reshape(n, 9) if symmetric else None
+    alive = np.ones(n, dtype=bool)
+    keep = []
+    block = 256
+    for b0 in range(0, n, block):
+        b1 = min(n, b0 + block)
+        rows = np.arange(b0, b1)
+        # closeness of block rows to every later grasp (columns >= b0)
+        d2 = sum((t[b0:b1, k, None] - t[None, b0:, k]) ** 2 for k in range(3))
+        close = np.sqrt(d2) < translation_thresh
+        rot = ((Rf[b0:b1] @ Rf[b0:].T) - 1.0) / 2.0 > cos_thr
         if symmetric:
-            tr2 = np.einsum("ij,nij->n", R[i] @ flip, R[cand])
-            close_r |= (tr2 - 1.0) / 2.0 > cos_thr
-        alive[cand[close_r]] = False
+            rot |= ((Rflip[b0:b1] @ Rf[b0:].T) - 1.0) / 2.0 > cos_thr
+        close &= rot
+        for i in rows:
+            if not alive[i]:
+                continue
+            keep.append(order[i])
+            sup = close[i - b0]
+            sup[: i - b0 + 1] = False  # only later grasps are suppressed
+            alive[b0:] &= ~sup
     return np.asarray(keep, dtype=np.int64)

@@ -19,7 +19,7 @@ from dyngrasp.rngnet.anchors import (
 )
 from dyngrasp.rngnet.detector import CheckpointError, RNGNetDetector, load_checkpoint
 from dyngrasp.rngnet.model import ModelConfig, RNGNet
-from dyngrasp.rngnet.patches import extract_patches, lift_pixels, source_map
+from dyngrasp.rngnet.patches import extract_patches, lift_pixels, project_points, source_map
 from dyngrasp.rngnet.sampler import pad_labels
 from dyngrasp.rngnet.targets import anchor_labels, rngnet_loss, theta_targets
 from dyngrasp.rngnet.train import TrainConfig, save_checkpoint, train
@@ -235,3 +235,140 @@ def test_detect_command_writes_json_and_overlay(tmp_path):
     bad = list(args)
     bad[bad.index("--depth") + 1] = str(tmp_path / "missing.png")
     assert main(bad) == 2
+
+
+# ---------------------------------------------------------------------------- fast pre/post-processing, denoising
+def test_gather_patches_equals_grid_sample_patches():
+    from dyngrasp.rngnet.patches import gather_patches
+
+    d, rgb = _scene()
+    d[:40, :60] = 0.0  # a hole: no depth there
+    c = lift_pixels(d, K, [[300, 170], [200, 100], [5, 5], [630, 350], [320, 10]])
+    for size, adaptive in ((16, True), (32, True), (32, False)):
+        a = gather_patches(rgb, d, K, c, 0.06, size, adaptive=adaptive, fixed_side_px=110.0)
+        b = extract_patches(source_map(rgb, d, K), K, torch.from_numpy(c).float(), 0.06, size, adaptive=adaptive,
+                            fixed_side_px=110.0).numpy()
+        np.testing.assert_array_equal(a, b)
+    assert gather_patches(rgb, d, K, np.zeros((0, 3)), 0.06, 16).shape == (0, 6, 16, 16)
+
+
+def test_numpy_decode_matches_the_anchor_rotations():
+    from dyngrasp.rngnet.decode import MAX_GAMMA, decode
+
+    gen = torch.Generator().manual_seed(0)
+    n = 6
+    out = {"theta_logits": torch.randn(n, 6, generator=gen), "theta_offsets": torch.randn(n, 6, generator=gen),
+           "log_widths": 0.3 * torch.randn(n, 6, generator=gen), "anchor_logits": torch.randn(n, 49, generator=gen),
+           "anchor_offsets": torch.randn(n, 49, 3, generator=gen)}
+    a = torch.tensor(initial_anchors(), dtype=torch.float32)
+    c = torch.rand(n, 3, generator=gen) + torch.tensor([0.0, 0.0, 0.5])
+    g = decode(out, c, 0.06, a, a, PANDA, top_k=4)
+    k = out["theta_logits"].argmax(1)
+    theta = decode_theta(k, out["theta_offsets"].gather(1, k[:, None])[:, 0])
+    score, cell = torch.sigmoid(out["anchor_logits"]).topk(4, dim=1)
+    gg, bb = anchor_grid(a, a)
+    R = rotation_matrices(theta[:, None].expand(-1, 4), gg[cell], bb[cell]).reshape(-1, 3, 3).numpy()
+    t = (c[:, None] + 0.02 * out["anchor_offsets"].gather(1, cell[..., None].expand(-1, -1, 3)).clamp(-1, 1))
+    keep = (gg[cell].abs() < MAX_GAMMA).reshape(-1).numpy()
+    assert len(g) == keep.sum() > 0
+    np.testing.assert_allclose(g.rotations, R[keep], atol=1e-6)
+    np.testing.assert_allclose(g.translations, t.reshape(-1, 3).numpy()[keep], atol=1e-6)
+    np.testing.assert_allclose(g.scores, score.reshape(-1).numpy()[keep], atol=1e-6)
+    w = 0.06 * torch.exp(out["log_widths"].gather(1, k[:, None])[:, 0])
+    np.testing.assert_allclose(g.widths, np.repeat(np.minimum(w.numpy(), PANDA.max_width), 4)[keep], atol=1e-6)
+
+
+def test_voxel_filter_and_box_test_match_the_heuristic_detector():
+    from scipy.spatial import cKDTree
+
+    from dyngrasp.detection.heuristic import _box_test, _voxel_down
+    from dyngrasp.rngnet.decode import box_test
+    from dyngrasp.rngnet.patches import strided_points, voxel_down
+
+    rng = np.random.default_rng(0)
+    d, _ = _scene()
+    for pts in (strided_points(d, K), rng.uniform(-0.1, 0.1, (5000, 3))):
+        np.testing.assert_allclose(voxel_down(pts, 0.005), _voxel_down(pts, 0.005), atol=1e-12)
+    cloud = voxel_down(strided_points(d, K), 0.005)
+    n = 200
+    t = cloud[rng.integers(len(cloud), size=n)] + rng.normal(0, 0.02, (n, 3))
+    R = rngnet_rotation(rng.uniform(-1.5, 1.5, n), rng.uniform(-1, 1, n), rng.uniform(-1, 1, n))
+    w = rng.uniform(0.02, 0.08, n)
+    tree = cKDTree(cloud)
+    col, inner = box_test(tree, cloud, t, R, w, 0.02, PANDA)
+    col0, inner0 = _box_test(tree, cloud, t, R, w, 0.02, PANDA)
+    np.testing.assert_array_equal(col, col0)
+    np.testing.assert_array_equal(inner, inner0)
+    assert 0 < col.sum() < n
+
+
+def test_grasp_nms_matches_the_greedy_reference():
+    from dyngrasp.grasps import grasp_nms
+
+    def reference(t, R, scores, tt, rt, symmetric):
+        order = np.argsort(-scores, kind="stable")
+        keep, alive = [], np.ones(len(t), dtype=bool)
+        for a in range(len(order)):
+            i = order[a]
+            if not alive[a]:
+                continue
+            keep.append(i)
+            for b in range(a + 1, len(order)):
+                j = order[b]
+                tr = np.trace(R[i].T @ R[j])
+                if symmetric:
+                    tr = max(tr, np.trace((R[i] @ np.diag([1.0, -1.0, -1.0])).T @ R[j]))
+                if np.linalg.norm(t[i] - t[j]) < tt and (tr - 1) / 2 > np.cos(rt):
+                    alive[b] = False
+        return np.asarray(keep)
+
+    rng = np.random.default_rng(1)
+    n = 300
+    t = rng.uniform(0, 0.1, (n, 3))
+    R = rngnet_rotation(rng.uniform(-1.5, 1.5, n), rng.uniform(-0.5, 0.5, n), rng.uniform(-0.5, 0.5, n))
+    scores = rng.uniform(size=n)
+    for sym in (False, True):
+        got = grasp_nms(t, R, scores, 0.03, np.deg2rad(30.0), sym)
+        np.testing.assert_array_equal(got, reference(t, R, scores, 0.03, np.deg2rad(30.0), sym))
+        assert 10 < len(got) < n
+
+
+def test_depth_noise_estimate_and_edge_preserving_denoise():
+    from dyngrasp.rngnet.patches import denoise_depth, estimate_depth_noise
+
+    d, _ = _scene()
+    d[:20, :30] = 0.0
+    assert estimate_depth_noise(d) < 1e-4
+    assert denoise_depth(d, estimate_depth_noise(d)) is d  # clean depth: untouched
+    rng = np.random.default_rng(0)
+    for sigma in (0.005, 0.01, 0.02):
+        noisy = np.where(d > 0, d + rng.normal(0, sigma, d.shape), 0).astype(np.float32)
+        est = estimate_depth_noise(noisy)
+        assert abs(est - sigma) < 0.15 * sigma
+        f = denoise_depth(noisy, est)
+        assert (f[d == 0] == 0).all()
+        err = np.abs(f - d)[d > 0]
+        assert np.median(err) < 0.25 * sigma
+        # the 5 cm step of the box top survives: the box centre and the table far from it keep their depths
+        assert abs(float(np.median(f[160:180, 290:310])) - 0.65) < 0.2 * sigma
+        assert abs(float(np.median(f[300:340, 50:100])) - 0.7) < 0.2 * sigma
+
+
+def test_denoised_centres_stay_on_the_object_under_depth_noise(tmp_path):
+    path = tmp_path / "m.pt"
+    _tiny_checkpoint(path)
+    d, rgb = _scene()
+    noisy = (d + np.random.default_rng(0).normal(0, 0.01, d.shape)).astype(np.float32)
+    frame = RGBDFrame(rgb, noisy, K, np.eye(4))
+    on_box = {}
+    for mode in ("auto", "off"):
+        det = RNGNetDetector(checkpoint=path, num_centers=16, patch_size=16, denoise=mode)
+        uv = project_points(det.centres(frame), K)  # the box top spans u 282-318, v 152-188
+        on_box[mode] = float(np.mean((np.abs(uv[:, 0] - 300) < 21) & (np.abs(uv[:, 1] - 170) < 21)))
+        assert len(det.detect(frame)) >= 0
+    assert on_box["auto"] == 1.0 and on_box["off"] < 0.5
+    clean = RGBDFrame(rgb, d, K, np.eye(4))
+    a, b = (RNGNetDetector(checkpoint=path, num_centers=16, patch_size=16, denoise=m) for m in ("auto", "off"))
+    np.testing.assert_array_equal(a.centres(clean), b.centres(clean))
+    with pytest.raises(ValueError, match="denoise"):
+        RNGNetDetector(checkpoint=path, denoise="median")

@@ -20,7 +20,16 @@ from ..grasps import GraspSet
 from ..grippers import PANDA, GripperSpec
 from .decode import collision_free, decode
 from .model import ModelConfig, RNGNet
-from .patches import extract_patches, foreground_centres, lift_pixels, source_map, uniform_centres
+from .patches import (
+    denoise_depth,
+    estimate_depth_noise,
+    foreground_centres,
+    gather_patches,
+    lift_pixels,
+    residual_noise,
+    scene_cloud,
+    uniform_centres,
+)
 from .train import CHECKPOINT_FORMAT
 
 __all__ = ["RNGNetDetector", "default_checkpoint", "load_checkpoint", "CheckpointError", "make_forward", "BACKENDS"]
@@ -45,7 +54,8 @@ class _Flat(torch.nn.Module):
 def make_forward(net: RNGNet, backend: str, patch_size: int = 32):
     """A function patches (N, 6, S, S) -> the decoder's outputs (float32 dict), for one inference backend:
     ``eager`` (fp32), ``channels-last`` (fp32, NHWC), ``bf16`` (channels-last, bfloat16 autocast),
-    ``torchscript`` / ``torchscript-bf16`` (traced and frozen), ``onnx`` (ONNX Runtime, fp32, 2 threads)."""
+    ``torchscript`` / ``torchscript-bf16`` (traced and frozen), ``onnx`` (ONNX Runtime, fp32, torch's thread count,
+    no spinning)."""
     if backend not in BACKENDS:
         raise ValueError(f"backend must be one of {', '.join(BACKENDS)}, got {backend!r}")
     net = net.eval()
@@ -67,6 +77,10 @@ def make_forward(net: RNGNet, backend: str, patch_size: int = 32):
                               dynamic_axes={"patches": {0: "n"}, **{k: {0: "n"} for k in OUTPUTS}}, dynamo=False)
         opts = ort.SessionOptions()
         opts.intra_op_num_threads = max(torch.get_num_threads(), 1)
+        opts.inter_op_num_threads = 1
+        # no busy-waiting between runs: spinning workers steal the core that the NumPy stages (and, in the closed
+        # loop, the simulator) need; on the shared 2-core machine S=32 ran 198 -> 134 ms with spinning off
+        opts.add_session_config_entry("session.intra_op.allow_spinning", "0")
         sess = ort.InferenceSession(buf.getvalue(), opts, providers=["CPUExecutionProvider"])
 
         def fwd_onnx(x: torch.Tensor) -> dict[str, torch.Tensor]:
@@ -156,6 +170,10 @@ class RNGNetDetector:
     patch_size: S (None: the size the checkpoint was trained at). center_mode: ``auto`` (uniform inside
     ``mask`` when given, else farthest-point samples of the foreground), ``uniform`` or ``fps``. top_k: anchor
     cells decoded per patch. collision_check: drop grasps whose fingers or palm hit the observed cloud.
+    denoise: ``auto`` (estimate the depth noise of each frame, :func:`~dyngrasp.rngnet.patches.estimate_depth_noise`,
+    and when it exceeds 1 mm filter the depth edge-preservingly before anything else and widen the plane-fit
+    and foreground tolerances to the noise left; a clean frame is not touched), ``off``, or the
+    noise sigma in metres when it is known.
     backend: ``auto`` (ONNX Runtime when installed, the fastest fp32-accurate backend measured in
     BENCHMARKS.md, else channels-last) or one of :func:`make_forward`'s.
     """
@@ -165,11 +183,15 @@ class RNGNetDetector:
     def __init__(self, checkpoint: str | Path | None = None, gripper: GripperSpec = PANDA, device: str = "cpu",
                  num_centers: int = 48, patch_size: int | None = None, center_mode: str = "auto", top_k: int = 10,
                  collision_check: bool = True, nms: bool = True, threads: int | None = 2, seed: int = 0,
-                 backend: str = "auto", max_grasps: int | None = 300) -> None:
+                 backend: str = "auto", max_grasps: int | None = 300, denoise: str | float = "auto") -> None:
         if backend != "auto" and backend not in BACKENDS:
             raise ValueError(f"backend must be auto or one of {', '.join(BACKENDS)}, got {backend!r}")
         if center_mode not in CENTER_MODES:
             raise ValueError(f"center_mode must be one of {', '.join(CENTER_MODES)}, got {center_mode!r}")
+        if not (denoise in ("auto", "off")
+                or (isinstance(denoise, (int, float)) and not isinstance(denoise, bool) and denoise >= 0)):
+            raise ValueError(f"denoise must be 'auto', 'off' or a noise sigma >= 0 (m), got {denoise!r}")
+        self.denoise = denoise
         if num_centers < 1:
             raise ValueError(f"num_centers must be >= 1, got {num_centers}")
         if device != "cpu" and not torch.cuda.is_available():
@@ -204,16 +226,33 @@ class RNGNetDetector:
         return make_forward(self.net, backend, self.patch_size)
 
     # ------------------------------------------------------------------ steps
-    def centres(self, frame: RGBDFrame, mask: np.ndarray | None = None) -> np.ndarray:
-        """(M, 3) camera-frame patch centres for ``frame`` by ``center_mode`` (see the class doc)."""
+    def preprocess(self, frame: RGBDFrame) -> tuple[np.ndarray, float]:
+        """The depth the detector works on and the noise (m) left in it (see ``denoise`` in the class doc)."""
+        if self.denoise == "off":
+            return frame.depth, 0.0
+        sigma = estimate_depth_noise(frame.depth) if self.denoise == "auto" else float(self.denoise)
+        return denoise_depth(frame.depth, sigma), residual_noise(sigma)
+
+    def _cloud(self, depth: np.ndarray, K: np.ndarray) -> np.ndarray:
+        """The voxel cloud (camera frame) of the whole frame at w_ref / 12: centre sampling and collision check."""
+        return scene_cloud(depth, K, self.gripper.w_ref / 12.0)
+
+    def _centres(self, depth: np.ndarray, K: np.ndarray, mask: np.ndarray | None, noise: float,
+                 cloud: np.ndarray | None) -> np.ndarray:
         rng = np.random.default_rng(self.seed)
         mode = self.center_mode
         if mode == "auto":
             mode = "uniform" if mask is not None else "fps"
         if mode == "uniform":
-            uv = uniform_centres(frame.depth, mask, self.num_centers, rng)
-            return lift_pixels(frame.depth, frame.K, uv) if len(uv) else np.zeros((0, 3))
-        return foreground_centres(frame.depth, frame.K, mask, self.num_centers, rng, self.gripper.w_ref)
+            uv = uniform_centres(depth, mask, self.num_centers, rng)
+            return lift_pixels(depth, K, uv) if len(uv) else np.zeros((0, 3))
+        return foreground_centres(depth, K, mask, self.num_centers, rng, self.gripper.w_ref, noise=noise,
+                                  cloud=cloud if mask is None else None)
+
+    def centres(self, frame: RGBDFrame, mask: np.ndarray | None = None) -> np.ndarray:
+        """(M, 3) camera-frame patch centres for ``frame`` by ``center_mode`` (see the class doc)."""
+        depth, noise = self.preprocess(frame)
+        return self._centres(depth, frame.K, mask, noise, None)
 
     def detect(self, frame: RGBDFrame, mask: np.ndarray | None = None,
                centers: np.ndarray | None = None) -> GraspSet:
@@ -224,27 +263,33 @@ class RNGNetDetector:
             raise ValueError("depth image holds NaN or inf; use 0 for pixels without a reading")
         if mask is not None and np.asarray(mask).shape != frame.depth.shape:
             raise ValueError(f"mask shape {np.asarray(mask).shape} != depth shape {frame.depth.shape}")
-        c = self.centres(frame, mask) if centers is None else np.asarray(centers, dtype=float).reshape(-1, 3)
+        depth, noise = self.preprocess(frame)
+        K = frame.K
+        need_cloud = self.collision_check or (centers is None and mask is None and self.center_mode != "uniform")
+        cloud = self._cloud(depth, K) if need_cloud and (depth > 0).any() else None
+        if centers is None:
+            c = self._centres(depth, K, mask, noise, cloud)
+        else:
+            c = np.asarray(centers, dtype=float).reshape(-1, 3)
         if len(c) == 0 or not (frame.depth > 0).any():
             self.last_timing = {"patches_s": time.perf_counter() - t0, "network_s": 0.0, "decode_s": 0.0}
             return GraspSet.empty("camera")
         if (c[:, 2] <= 0).any():
             raise ValueError("patch centres must lie in front of the camera (z > 0)")
-        src = source_map(frame.rgb, frame.depth, frame.K)
         w = self.gripper.w_ref
-        ct = torch.from_numpy(c).float()
-        x = extract_patches(src, frame.K, ct, w, self.patch_size, adaptive=self.adaptive,
-                            fixed_side_px=self.fixed_side_px)
+        x = gather_patches(frame.rgb, depth, K, c, w, self.patch_size, adaptive=self.adaptive,
+                           fixed_side_px=self.fixed_side_px)
         if not self.normalise:
             x[:, 3:] *= w / self.trained_w_ref
         t1 = time.perf_counter()
-        out = self._forward(x.to(self.device))
+        out = self._forward(torch.from_numpy(x).to(self.device))
         out = {k: v.cpu() for k, v in out.items()}
         t2 = time.perf_counter()
-        g = decode(out, ct, w if self.normalise else self.trained_w_ref, self.gamma, self.beta, self.gripper,
+        g = decode(out, c, w if self.normalise else self.trained_w_ref, self.gamma, self.beta, self.gripper,
                    self.top_k)
         if self.collision_check and len(g):
-            ok = collision_free(g, frame.points_camera(), self.gripper, voxel=w / 12.0)
+            # no noise margin on the boxes: shrinking them by 2x the residual noise lost AP (19.8 -> 17.8)
+            ok = collision_free(g, cloud if cloud is not None else np.zeros((0, 3)), self.gripper, voxel=0.0)
             g = g[np.nonzero(ok)[0]]
         g = g.sorted()
         if self.nms and len(g):

@@ -9,16 +9,20 @@ image (rows = v). Channels: RGB in [0, 1], then XYZ normalised into the Normaliz
 
 from __future__ import annotations
 
+import cv2
 import numpy as np
 import torch
 import torch.nn.functional as F
 
-from ..detection.heuristic import _voxel_down, dominant_plane
+from ..detection.heuristic import dominant_plane
 
-__all__ = ["PATCH_SIDE_RATIO", "xyz_map", "source_map", "lift_pixels", "extract_patches", "uniform_centres",
-           "fps", "foreground_centres", "project_points"]
+__all__ = ["PATCH_SIDE_RATIO", "xyz_map", "source_map", "lift_pixels", "extract_patches", "gather_patches",
+           "uniform_centres", "fps", "foreground_centres", "project_points", "estimate_depth_noise", "denoise_depth",
+           "residual_noise", "strided_points", "scene_cloud", "voxel_down"]
 
 PATCH_SIDE_RATIO = 10.0 / 3.0  # metric patch side / w_ref (0.2 m at w_ref = 0.06 m)
+NOISE_FLOOR = 1e-3  # m: depth noise below this is left alone by denoise_depth (a clean render estimates as 0)
+RANSAC_POINTS = 4000  # plane hypotheses are scored on at most this many points of the cloud
 
 
 def xyz_map(depth: np.ndarray, K: np.ndarray) -> np.ndarray:
@@ -120,6 +124,128 @@ def extract_patches(source: torch.Tensor, K: np.ndarray, centres: torch.Tensor, 
     return out
 
 
+def gather_patches(rgb: np.ndarray, depth: np.ndarray, K: np.ndarray, centres: np.ndarray, w_ref: float,
+                   size: int = 64, adaptive: bool = True, fixed_side_px: float = 96.0) -> np.ndarray:
+    """NGS patches (M, 6, size, size) float32 of one image, as :func:`extract_patches` without augmentation
+    (same nearest-pixel sampling and values), but gathered with NumPy from ``rgb`` (H, W, 3) uint8 and ``depth``
+    (H, W) directly: no full-image XYZ map is built and torch's thread pool is not touched (on a busy 2-core
+    machine its parallel regions cost more than the work here)."""
+    c = np.asarray(centres, dtype=np.float32).reshape(-1, 3)
+    m = len(c)
+    if m == 0:
+        return np.zeros((0, 6, size, size), np.float32)
+    h, w = depth.shape
+    fx, fy = np.float32(K[0, 0]), np.float32(K[1, 1])
+    z = np.maximum(c[:, 2], np.float32(1e-3))
+    uc = fx * c[:, 0] / z + np.float32(K[0, 2])
+    vc = fy * c[:, 1] / z + np.float32(K[1, 2])
+    side = (np.float32(PATCH_SIDE_RATIO) * np.float32(w_ref) * fx / z if adaptive
+            else np.full(m, fixed_side_px, np.float32))
+    lin = np.arange(size, dtype=np.float32) / np.float32(size - 1) - np.float32(0.5)
+    du = lin[None, None, :] * side[:, None, None]  # columns
+    dv = lin[None, :, None] * side[:, None, None] * fy / fx  # rows
+    # the same float32 round trip as grid_sample(align_corners=True), then round half to even like it
+    gu = (uc[:, None, None] + du) / np.float32(w - 1) * np.float32(2) - np.float32(1)
+    gv = (vc[:, None, None] + dv) / np.float32(h - 1) * np.float32(2) - np.float32(1)
+    iu = np.rint((gu + np.float32(1)) / np.float32(2) * np.float32(w - 1))
+    iv = np.rint((gv + np.float32(1)) / np.float32(2) * np.float32(h - 1))
+    iu, iv = np.broadcast_arrays(iu, iv)
+    inside = (iu >= 0) & (iu <= w - 1) & (iv >= 0) & (iv <= h - 1)
+    iu = np.where(inside, iu, 0).astype(np.int64)
+    iv = np.where(inside, iv, 0).astype(np.int64)
+    flat = iv * w + iu
+    out = np.empty((m, 6, size, size), np.float32)
+    zz = np.where(inside, np.asarray(depth, dtype=np.float32).reshape(-1)[flat], np.float32(0))
+    col = np.asarray(rgb).reshape(-1, 3)[flat]  # (M, S, S, 3) uint8
+    out[:, :3] = np.moveaxis(col, -1, 1).astype(np.float32) / np.float32(255.0)
+    out[:, :3] *= inside[:, None]
+    # camera coordinates as xyz_map computes them (float64, then float32)
+    x = ((iu.astype(np.float32) - K[0, 2]) / K[0, 0] * zz).astype(np.float32)
+    y = ((iv.astype(np.float32) - K[1, 2]) / K[1, 1] * zz).astype(np.float32)
+    valid = zz > 0
+    wr = np.float32(w_ref)
+    out[:, 3] = np.where(valid, (x - c[:, 0, None, None]) / wr, np.float32(0))
+    out[:, 4] = np.where(valid, (y - c[:, 1, None, None]) / wr, np.float32(0))
+    out[:, 5] = np.where(valid, (zz - c[:, 2, None, None]) / wr, np.float32(0))
+    return out
+
+
+def estimate_depth_noise(depth: np.ndarray, stride: int = 2) -> float:
+    """Robust estimate (m) of per-pixel Gaussian depth noise: the median absolute second difference along rows
+    (every ``stride``-th row, pixels with depth only) over sqrt(6), scaled to a standard deviation. Depth edges
+    are outliers the median ignores, and a smooth surface's second difference is ~0, so a clean render gives
+    ~0 and sigma-noise gives ~sigma."""
+    d = np.asarray(depth, dtype=np.float32)[::stride]
+    a, b, c = d[:, :-2], d[:, 1:-1], d[:, 2:]
+    ok = (a > 0) & (b > 0) & (c > 0)
+    if ok.sum() < 100:
+        return 0.0
+    lap = np.abs((a - 2 * b + c)[ok])
+    return float(1.4826 * np.median(lap) / np.sqrt(6.0))
+
+
+def residual_noise(sigma: float) -> float:
+    """Noise (m) left by :func:`denoise_depth` on depth with noise ``sigma``: about sigma / 6 for the median +
+    bilateral filter (measured on the test scenes), unchanged below NOISE_FLOOR (no filtering)."""
+    return sigma if sigma < NOISE_FLOOR else sigma / 6.0
+
+
+def denoise_depth(depth: np.ndarray, sigma: float) -> np.ndarray:
+    """Edge-preserving denoising of a depth image (m) with noise ``sigma`` (m): two 5 x 5 median passes (which
+    keep depth steps) and a bilateral filter whose range kernel (3 x the noise left by the medians) does not
+    smooth across them. Pixels without depth stay 0 and are not filled. Below NOISE_FLOOR the image is returned
+    unchanged, so clean depth is not touched."""
+    if sigma < NOISE_FLOOR:
+        return depth
+    d = np.ascontiguousarray(depth, dtype=np.float32)
+    valid = d > 0
+    f = cv2.medianBlur(cv2.medianBlur(d, 5), 5)
+    f = cv2.bilateralFilter(f, 9, 3.0 * sigma / 5.0, 3.0)
+    return np.where(valid & (f > 0), f, 0).astype(np.float32)
+
+
+def strided_points(depth: np.ndarray, K: np.ndarray, stride: int = 1, mask: np.ndarray | None = None) -> np.ndarray:
+    """(N, 3) camera points of every ``stride``-th pixel (rows and columns) with depth (inside ``mask``), lifted
+    like :func:`xyz_map` (pixel (u, v) at x = (u - cx) z / fx)."""
+    d = np.asarray(depth)[::stride, ::stride]
+    ok = d > 0
+    if mask is not None:
+        ok &= np.asarray(mask, dtype=bool)[::stride, ::stride]
+    vs, us = np.nonzero(ok)
+    z = d[vs, us].astype(float)
+    us, vs = us * stride, vs * stride
+    return np.stack([(us - K[0, 2]) / K[0, 0] * z, (vs - K[1, 2]) / K[1, 1] * z, z], axis=1)
+
+
+def scene_cloud(depth: np.ndarray, K: np.ndarray, voxel: float, mask: np.ndarray | None = None) -> np.ndarray:
+    """The voxel-filtered cloud (M, 3) of the pixels with depth (inside ``mask``): every pixel is lifted (a
+    stride of 2 lost 1-2 AP through the collision check's point counts) and voxel cells keep their centroid."""
+    return voxel_down(strided_points(depth, K, 1, mask), voxel)
+
+
+def voxel_down(points: np.ndarray, voxel: float) -> np.ndarray:
+    """Centroids (M, 3) of the points in each occupied ``voxel`` (m) cell, in the order of the cells' flat keys:
+    the same cells, centroids and order as the heuristic detector's voxel filter. Faster on points in image
+    order (as :func:`strided_points` gives them): runs of consecutive points in one cell are summed first, so
+    the sort sees one key per run."""
+    if len(points) == 0:
+        return np.zeros((0, 3))
+    q = np.ascontiguousarray(np.asarray(points, dtype=float).T)  # (3, N): row-wise reductions are fast
+    keys = np.floor(q / voxel).astype(np.int64)
+    keys -= keys.min(axis=1)[:, None]
+    span = keys.max(axis=1) + 1
+    flat = (keys[0] * span[1] + keys[1]) * span[2] + keys[2]
+    starts = np.flatnonzero(np.concatenate([[True], flat[1:] != flat[:-1]]))
+    run_sums = np.add.reduceat(q, starts, axis=1)
+    run_counts = np.diff(np.append(starts, q.shape[1]))
+    _, inv = np.unique(flat[starts], return_inverse=True)
+    inv = inv.reshape(-1)
+    m = int(inv.max()) + 1
+    counts = np.bincount(inv, weights=run_counts, minlength=m)
+    sums = np.stack([np.bincount(inv, weights=run_sums[k], minlength=m) for k in range(3)], axis=1)
+    return sums / counts[:, None]
+
+
 def _valid_pixels(depth: np.ndarray, mask: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
     """Rows and columns of the pixels with a depth reading (inside ``mask`` when given)."""
     ok = depth > 0
@@ -145,28 +271,35 @@ def fps(points: np.ndarray, n: int, rng: np.random.Generator) -> np.ndarray:
         return np.arange(m)
     out = np.empty(n, dtype=np.int64)
     out[0] = int(rng.integers(m))
-    d = np.linalg.norm(points - points[out[0]], axis=1)
+    p = np.asarray(points, dtype=float)
+    d = ((p - p[out[0]]) ** 2).sum(axis=1)  # squared distances: the same arg-max, no square roots
     for i in range(1, n):
         out[i] = int(np.argmax(d))
-        d = np.minimum(d, np.linalg.norm(points - points[out[i]], axis=1))
+        np.minimum(d, ((p - p[out[i]]) ** 2).sum(axis=1), out=d)
     return out
 
 
 def foreground_centres(depth: np.ndarray, K: np.ndarray, mask: np.ndarray | None, n: int,
-                       rng: np.random.Generator, scale: float = 0.06) -> np.ndarray:
+                       rng: np.random.Generator, scale: float = 0.06, noise: float = 0.0,
+                       cloud: np.ndarray | None = None) -> np.ndarray:
     """(n', 3) camera points: farthest-point samples of the foreground (inside ``mask`` if given, and off the
     dominant support plane, found by RANSAC). ``scale`` (m, the gripper's w_ref) sets the voxel (scale / 12),
     the plane inlier distance (scale / 12) and the foreground margin (scale / 7.5), so a scene scaled with
-    its gripper gives the same (scaled) centres."""
-    voxel, plane_thresh = scale / 12.0, scale / 7.5
-    vs, us = _valid_pixels(depth, mask)
-    if len(us) == 0:
+    its gripper gives the same (scaled) centres. ``noise`` (m): the depth noise left in ``depth``; the inlier
+    distance and the margin grow to 4 and 6 times it, so noise on the table is not taken for foreground (on
+    the similar test scenes at sigma 0.02 m: AP 18.2 with 2 and 3 times, 22.8 with 4 and 6, 14.6 with 6 and 9).
+    RANSAC scores its hypotheses on at most RANSAC_POINTS of the voxel cloud. ``cloud``: that voxel cloud
+    (:func:`scene_cloud`), when the caller already has it."""
+    voxel = scale / 12.0
+    inlier, margin = max(scale / 12.0, 4.0 * noise), max(scale / 7.5, 6.0 * noise)
+    if cloud is None:
+        cloud = scene_cloud(depth, K, voxel, mask)
+    pts = cloud
+    if len(pts) == 0:
         return np.zeros((0, 3))
-    z = depth[vs, us].astype(float)
-    pts = np.stack([(us - K[0, 2]) / K[0, 0] * z, (vs - K[1, 2]) / K[1, 1] * z, z], axis=1)
-    pts = _voxel_down(pts, voxel)
-    plane = dominant_plane(pts, rng, scale / 12.0)
+    sub = pts if len(pts) <= RANSAC_POINTS else pts[rng.choice(len(pts), RANSAC_POINTS, replace=False)]
+    plane = dominant_plane(sub, rng, inlier)
     if plane is not None:
-        fg = pts[pts @ plane[0] + plane[1] > plane_thresh]
+        fg = pts[pts @ plane[0] + plane[1] > margin]
         pts = fg if len(fg) else pts
     return pts[fps(pts, n, rng)]
