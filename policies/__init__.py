@@ -3,7 +3,8 @@
 >>> policy = make_policy("random", env, seed=0)
 >>> policy.reset(obs, info)
 >>> action = policy.act(obs, info)
->>> expert = make_policy("expert", env, options={"grasp_source": "planner"})
+>>> expert = make_policy("expert", env, options={"grasp_source": "oracle"})
+>>> seeing = make_policy("closed_loop", env, options={"detector": "heuristic", "detect_every": 4})
 """
 
 from __future__ import annotations
@@ -14,12 +15,18 @@ from .simple import IdlePolicy, Policy, RandomPolicy
 
 __all__ = ["POLICY_NAMES", "POLICY_OPTIONS", "make_policy", "Policy", "RandomPolicy", "IdlePolicy"]
 
-POLICY_NAMES: tuple[str, ...] = ("expert", "random", "idle")
+POLICY_NAMES: tuple[str, ...] = ("expert", "closed_loop", "random", "idle")
 #: Options each policy takes (``make_policy(..., options=...)``, ``dyngrasp bench --policy-arg``), with defaults.
 POLICY_OPTIONS: dict[str, dict[str, Any]] = {
-    # ExpertPolicy's defaults: "planner" is the source the 50-episode tables in BENCHMARKS.md were measured with;
-    # "oracle" (the scene labels' collision-free grasps) has had 10-episode debug runs only so far
-    "expert": {"grasp_source": "planner", "max_tilt_deg": 20.0},
+    # ExpertPolicy's defaults: "oracle" (the ground-truth labels' executable grasps) meets every scene's target
+    # over 50 episodes (BENCHMARKS.md, "Privileged expert"); "planner" is the earlier top-down planner
+    "expert": {"grasp_source": "oracle", "max_tilt_deg": 20.0},
+    # ClosedLoopPolicy (policies/closed_loop.py): observations only; detector = any name of
+    # dyngrasp.evaluation.ap.DETECTORS but the privileged "oracle"
+    "closed_loop": {"detector": "rngnet", "detect_every": 4, "num_centers": None, "detector_options": None,
+                    "mask": "auto", "max_tilt_deg": 35.0, "max_width": 0.08, "fg_height": 0.008,
+                    "workspace_margin": 0.03, "max_height": 0.3, "track_radius": 0.08, "assoc_dist": 0.04,
+                    "lock_dist": 0.04, "extra_depth": 0.01, "feedforward": "auto", "empty_width": 0.004},
     "random": {},
     "idle": {},
 }
@@ -30,8 +37,9 @@ def make_policy(name: str, env: Any, seed: int | None = None, options: dict[str,
 
     ``seed`` seeds the ``random`` policy's generator; the others ignore it. ``options`` are the
     policy's keyword options (see :data:`POLICY_OPTIONS`; the expert's: ``grasp_source`` =
-    ``"oracle"`` | ``"planner"``, ``max_tilt_deg``). Raises ``ValueError`` naming the valid
-    policies for an unknown name, and the valid options for an unknown option or a bad value.
+    ``"oracle"`` | ``"planner"``, ``max_tilt_deg``; closed_loop's: ``detector``, ``detect_every``, ...).
+    Raises ``ValueError`` naming the valid policies for an unknown name, and the valid options for an
+    unknown option or a bad value.
     """
     if name not in POLICY_NAMES:
         raise ValueError(f"unknown policy {name!r}; valid policies: {', '.join(POLICY_NAMES)}")
@@ -49,4 +57,8 @@ def make_policy(name: str, env: Any, seed: int | None = None, options: dict[str,
         from .expert import ExpertPolicy
 
         return ExpertPolicy(env, **options)
+    if name == "closed_loop":
+        from .closed_loop import ClosedLoopPolicy
+
+        return ClosedLoopPolicy(env, **options)
     raise AssertionError(name)  # pragma: no cover - POLICY_NAMES lists every branch above

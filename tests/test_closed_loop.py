@@ -1,0 +1,105 @@
+"""The perception-driven closed-loop policy: registration, option errors, no privileged info, and one
+short clutter episode in which it closes the gripper on an object (heuristic detector)."""
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import envs  # noqa: F401 - registers the envs
+from dyngrasp.cli import main
+from policies import POLICY_NAMES, POLICY_OPTIONS, make_policy
+from policies.servo import panda_link_frames
+
+
+class NoPeeking(dict):
+    """An ``info`` that fails the test on any read."""
+
+    def _fail(self, *a, **k):
+        raise AssertionError("the closed_loop policy read info")
+
+    __getitem__ = get = __contains__ = keys = items = values = __iter__ = _fail
+
+
+@pytest.fixture(scope="module")
+def clutter():
+    env = gym.make("ClutterGrasp-v0")
+    yield env
+    env.close()
+
+
+def test_registered():
+    assert "closed_loop" in POLICY_NAMES
+    opts = POLICY_OPTIONS["closed_loop"]
+    assert opts["detector"] == "rngnet" and opts["detect_every"] >= 1
+    for key in ("num_centers", "detector_options", "mask", "max_tilt_deg", "fg_height", "workspace_margin"):
+        assert key in opts
+
+
+@pytest.mark.parametrize("options, match", [
+    ({"detector": "bogus"}, "unknown detector 'bogus'.*heuristic"),
+    ({"detector": "oracle"}, "privileged"),
+    ({"detect_every": 0}, "detect_every"),
+    ({"mask": "everything"}, "mask must be one of"),
+    ({"detector": "heuristic", "num_centers": 8}, "num_centers is an option of the rngnet detector"),
+    ({"no_such_option": 1}, "unknown option 'no_such_option'.*detect_every"),
+])
+def test_bad_options(clutter, options, match):
+    with pytest.raises(ValueError, match=match):
+        make_policy("closed_loop", clutter, options=options)
+
+
+def test_needs_images_and_twist_control():
+    env = gym.make("ClutterGrasp-v0", obs_mode="state")
+    with pytest.raises(ValueError, match="obs_mode='rgbd'"):
+        make_policy("closed_loop", env, options={"detector": "heuristic"})
+    env.close()
+    env = gym.make("ConveyorGrasp-v0", robot={"control_mode": "joint_velocity"})
+    with pytest.raises(ValueError, match="ee_twist"):
+        make_policy("closed_loop", env, options={"detector": "heuristic"})
+    env.close()
+
+
+def test_bench_rejects_unknown_detector(capsys):
+    assert main(["bench", "--env", "ConveyorGrasp-v0", "--policy", "closed_loop", "--policy-arg", "detector=bogus",
+                 "--episodes", "1", "--no-progress"]) == 2
+    assert "unknown detector" in capsys.readouterr().err
+
+
+def test_forward_kinematics_matches_the_ee(clutter):
+    obs, _ = clutter.reset(seed=3)
+    for _ in range(10):
+        obs, *_ = clutter.step(np.array([0.3, -0.3, -0.2, 0.4, 0.2, -0.5, 0.0], np.float32))
+    r = obs["robot"]
+    ee = panda_link_frames(r[:7])[-1]
+    assert np.abs(ee[:3, 3] - r[14:17]).max() < 1e-4
+
+
+def _robot_pixels(u) -> np.ndarray:
+    labels = list(u.renderer.labels)
+    seg = u.camera.last_segmentation
+    ids = [i for i, name in enumerate(labels) if name.split(":")[0] == "panda"]
+    return np.isin(seg, ids)
+
+
+def test_clutter_episode_closes_on_an_object_without_info(clutter):
+    pol = make_policy("closed_loop", clutter, options={"detector": "heuristic", "detect_every": 4})
+    obs, _ = clutter.reset(seed=0)
+    pol.reset(obs, NoPeeking())
+    u = clutter.unwrapped
+    touched, checked = False, 0
+    for _ in range(320):
+        if pol.phase == "descend" and checked < 3:  # the hand is over the objects: its pixels stay out of the mask
+            mask = pol.workspace_mask(u.frame(obs), obs["robot"][:7], float(obs["robot"][21]))
+            robot = _robot_pixels(u)
+            assert robot.sum() > 500 and mask.sum() > 1000
+            assert (mask & robot).sum() == 0
+            checked += 1
+        a = pol.act(obs, NoPeeking())
+        assert a.shape == (7,) and np.isfinite(a).all() and np.abs(a).max() <= 1.0
+        obs, _, term, trunc, info = clutter.step(a)
+        touched |= any(o["held"] for o in info["objects"]) or info["successful_attempts"] > 0
+        if touched or term or trunc:
+            break
+    assert checked > 0
+    assert info["attempts"] >= 1
+    assert touched, pol.stats
