@@ -5,7 +5,7 @@ the tier-0 baseline perception-based systems are compared against.
 
 Where the grasp comes from (``grasp_source``):
 
-* ``"oracle"``: the target's ground-truth grasps (its dense object labels, as the
+* ``"oracle"`` (default): the target's ground-truth grasps (its dense object labels, as the
   :class:`~dyngrasp.detection.oracle.OracleDetector` uses them) posed at its current pose, kept
   when the Panda can execute them (approach within ``max_tilt_deg`` of straight down, width, height
   above the support) and collision-free against the other objects, the obstacles and the support,

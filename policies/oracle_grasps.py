@@ -21,6 +21,11 @@ Filters (world frame, at the pose the plan is made for):
   against everything, the target included; and the target's own surface against the open fingers
   over their whole descent (the labels test the finger pads along 9 lines at the grasp pose only).
 
+On a support the labels' depths (1-4 cm behind the surface point) leave a flat object's grasps
+higher than the fingers could go: each grasp also gets a deeper twin, moved along its approach
+(at most ``deepen`` m) until its closing line is ``line_clearance`` above the support, kept when it
+passes the same tests (a grasp low on the object pivots less when lifted).
+
 The Panda's fingers close symmetrically, so each grasp is first centred on its two contacts along
 the closing axis (the first touch of each finger pad, :func:`antipodal_arrays` at the full opening, as
 the expert's own planner does) and scored again there: it must stay in force closure without the
@@ -32,8 +37,10 @@ the fingers) + ``w_high`` x (height of the closing line above the centre) + ``w_
 ``w_along`` x (distance of the centre from the closing line along the approach); the label score is
 1.1 - mu, so the friction it needs dominates and the rest break its many ties. The best
 ``rim_checked`` collision-free ones also pay ``w_rim`` x (change of the contact width 5 mm further and
-5 mm less deep along the approach): a pinch on a rounded rim or a lying cylinder's upper half pivots
-and squeezes out, a grasp on faces that stay put does not.
+5 mm less deep along the approach, and the difference between the width where the pads first touch
+and the width on the closing line): a pinch on a rounded rim or a lying cylinder's upper half pivots
+and squeezes out, and so does a part caught by the pads' edges while the closing line passes a
+narrower one; a grasp on faces that stay put does not.
 """
 
 from __future__ import annotations
@@ -105,12 +112,12 @@ class OracleGraspPlanner:
     """Ranked, executable ground-truth grasps of one object in a scene (see the module docstring)."""
 
     def __init__(self, gripper: GripperSpec = PANDA, max_tilt_deg: float = 20.0, open_width: float = 0.08,
-                 line_clearance: float = 0.012, tip_clearance: float = 0.006, voxel: float = 0.004,
+                 line_clearance: float = 0.010, tip_clearance: float = 0.005, voxel: float = 0.004,
                  max_checked: int = 3000, descent: tuple[float, ...] = (0.03, 0.06, 0.10),
                  w_side: float = 8.0, w_high: float = 1.5, w_tilt: float = 0.3, w_along: float = 0.0,
                  w_rim: float = 10.0, rim_checked: int = 300, near_radius: float = 0.42, far_radius: float = 0.62,
                  lean_tol: float = 0.03, w_avoid: float = 1.0, avoid_dist: float = 0.015, avoid_deg: float = 30.0,
-                 cache_dir=None) -> None:
+                 deepen: float = 0.009, cache_dir=None) -> None:
         if not 0.0 <= max_tilt_deg <= 90.0:
             raise ValueError(f"max_tilt_deg must be in [0, 90], got {max_tilt_deg}")
         self.gripper = gripper
@@ -122,6 +129,7 @@ class OracleGraspPlanner:
         self.w_side, self.w_high, self.w_tilt, self.w_along = w_side, w_high, w_tilt, w_along
         self.w_rim, self.rim_checked = w_rim, int(rim_checked)
         self.near_radius, self.far_radius, self.lean_tol = near_radius, far_radius, lean_tol
+        self.deepen = float(deepen)
         self.w_avoid, self.avoid_dist, self.avoid_cos = w_avoid, avoid_dist, float(np.cos(np.deg2rad(avoid_deg)))
         self.cache_dir = cache_dir
         self._memo: OrderedDict[str, _Labels] = OrderedDict()
@@ -182,9 +190,20 @@ class OracleGraspPlanner:
         x_o = R_o[:, :, 0]
         c_o = lab.points[lab.pidx[sel]] + lab.depths[d][:, None] * x_o
         c_w = c_o @ Ro.T + po
+        depth_c = lab.depths[d]  # fingertip depth behind the grasp point (m)
         if support_z is not None:
             ok = c_w[:, 2] >= support_z + self.line_clearance
-            sel, R_o, c_o, c_w, d = sel[ok], R_o[ok], c_o[ok], c_w[ok], d[ok]
+            sel, R_o, c_o, c_w, d, x_o, depth_c = sel[ok], R_o[ok], c_o[ok], c_w[ok], d[ok], x_o[ok], depth_c[ok]
+            if self.deepen > 0 and len(sel):  # deeper twins, down to the clearance
+                drop = -(x_o @ Ro.T)[:, 2]  # closing-line descent per metre along the approach
+                extra = np.minimum((c_w[:, 2] - support_z - self.line_clearance) / np.maximum(drop, 1e-6),
+                                   self.deepen)
+                deep = np.nonzero(extra > 0.002)[0]
+                c_o = np.concatenate([c_o, c_o[deep] + extra[deep, None] * x_o[deep]])
+                depth_c = np.concatenate([depth_c, depth_c[deep] + extra[deep]])
+                sel, d = np.concatenate([sel, sel[deep]]), np.concatenate([d, d[deep]])
+                R_o, x_o = np.concatenate([R_o, R_o[deep]]), np.concatenate([x_o, x_o[deep]])
+                c_w = c_o @ Ro.T + po
         counts["height"] = len(sel)
         if len(sel) == 0:
             self.last_counts = counts
@@ -213,6 +232,8 @@ class OracleGraspPlanner:
         keep = ((res2.mu > 0) & ~res2.collision & (res2.contact_width > 0.004)
                 & (res2.contact_width <= self.gripper.max_width - 0.008))
         counts["centred"] = int(keep.sum())
+        pad_w = np.zeros(len(c_o))
+        pad_w[order] = res2.contact_width
         mu_c = np.maximum(mu[order], res2.mu)
         cost = cost.copy()
         cost[order] += mu_c - mu[order]
@@ -222,7 +243,7 @@ class OracleGraspPlanner:
         c_o[order] = c_s
         order = order[keep][np.argsort(cost[order[keep]], kind="stable")]
         c_w = c_o @ Ro.T + po
-        depth = lab.depths[d[order]]
+        depth = depth_c[order]
         t_w = c_w[order] - depth[:, None] * x_w[order]  # grasp point (graspnet convention: tips at t + depth x)
         g = GraspSet(t_w, R_w[order], np.full(len(order), self.open_width), depth, 1.1 - mu[order], 0, "world")
         hit = self._collides(g, own, T, others, support_z)
@@ -238,7 +259,7 @@ class OracleGraspPlanner:
         free = free[: self.rim_checked]
         cw0 = antipodal_arrays(own, c_o[free], x_o[free], R_o[free, :, 1], np.full(len(free), self.open_width),
                                self.gripper, pads=False).contact_width
-        rim = np.zeros(len(free))
+        rim = np.abs(pad_w[free] - cw0)
         for dz in (-0.005, 0.005):
             r = antipodal_arrays(own, c_o[free] + dz * x_o[free], x_o[free], R_o[free, :, 1],
                                  np.full(len(free), self.open_width), self.gripper, pads=False)
@@ -248,7 +269,7 @@ class OracleGraspPlanner:
         for j in np.argsort(final, kind="stable")[:top]:
             k = free[j]
             out.append(OracleGrasp(c_o[k].copy(), R_o[k].copy(), float(mu[k]), float(1.1 - mu[k]),
-                                   float(lab.width[sel[k]]), float(lab.depths[d[k]]), float(final[j]),
+                                   float(lab.width[sel[k]]), float(depth_c[k]), float(final[j]),
                                    float(tilt[k])))
         return out
 
