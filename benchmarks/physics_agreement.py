@@ -21,7 +21,9 @@
    after the lift whatever the collision rule (``lifted``) and the failure reasons, also per -1 kind
    and detector. The same trials are also bucketed by the evaluator's ``pads=True`` score and by
    ``empty_thresh=1`` (an experimental empty rule: only a closing region without any model point is
-   empty). Write all trials to ``--out`` (JSON) and a bar plot to ``--plot`` (PNG).
+   empty) and by ``collision_model="panda"`` (experimental: the Panda hand's boxes in the collision
+   test instead of graspnetAPI's small evaluation gripper). Write all trials to ``--out`` (JSON) and a
+   bar plot to ``--plot`` (PNG).
 """
 
 from __future__ import annotations
@@ -156,7 +158,10 @@ def execute(chosen: list[dict], single_object: bool, views: int, scenes: int, pr
                 Path(partial).write_text(json.dumps(chosen[:k + 1]))
 
 
-SCORINGS = {"default": ("bucket", "kind"), "pads": ("bucket_pads", "kind_pads"), "empty1": ("bucket_e1", "kind_e1")}
+SCORINGS = {"default": ("bucket", "kind"), "pads": ("bucket_pads", "kind_pads"), "empty1": ("bucket_e1", "kind_e1"),
+            "panda": ("bucket_panda", "kind_panda")}
+#: experimental evaluator options the trials are also bucketed by: suffix -> grasp_scores kwargs
+ALT_SCORES = {"e1": {"empty_thresh": 1}, "panda": {"collision_model": "panda"}}
 
 
 def summarize(chosen: list[dict], detectors: list[str], scoring: str = "default") -> list[dict[str, Any]]:
@@ -193,8 +198,9 @@ def _kind(mu: float, c: dict) -> str:
     return "" if mu > 0 else ("collision" if c["collision"] else "empty" if c["empty"] else "no_fc")
 
 
-def add_empty1_scores(chosen: list[dict], scenes: int, views: int) -> None:
-    """Score the trials with ``grasp_scores(..., empty_thresh=1)`` (``mu_e1``, ``bucket_e1``, ``kind_e1``)."""
+def add_alt_scores(chosen: list[dict], scenes: int, views: int) -> None:
+    """Score the trials with each of :data:`ALT_SCORES` (``grasp_scores(..., **kwargs)``): ``mu_<suffix>``,
+    ``bucket_<suffix>``, ``kind_<suffix>``."""
     from dyngrasp.evaluation.ap import grasp_scores
     from dyngrasp.geometry import invert_transform
     from dyngrasp.grasps import GraspSet
@@ -202,17 +208,18 @@ def add_empty1_scores(chosen: list[dict], scenes: int, views: int) -> None:
 
     ts = TestSet("seen", scenes=scenes, views=views)
     for c in chosen:
-        if "mu_e1" in c:
+        if all(f"mu_{k}" in c for k in ALT_SCORES):
             continue
         scene = ts[c["scene"]]
         g = GraspSet(np.array([c["t"]]), np.array([c["R"]]), np.array([c["width"]]), np.array([c["depth"]]),
                      np.array([c["confidence"]]), frame="world")
         g = g.transformed(invert_transform(scene["T_world_cam"][c["view"]]), "camera")
-        sc = grasp_scores(g, scene, c["view"], empty_thresh=1)
-        mu = float(sc["mu"][0])
-        c["mu_e1"], c["bucket_e1"] = mu, bucket_of(mu)
-        c["kind_e1"] = "" if mu > 0 else ("collision" if sc["collision"][0] else "empty" if sc["empty"][0]
-                                          else "no_fc")
+        for k, kw in ALT_SCORES.items():
+            sc = grasp_scores(g, scene, c["view"], **kw)
+            mu = float(sc["mu"][0])
+            c[f"mu_{k}"], c[f"bucket_{k}"] = mu, bucket_of(mu)
+            c[f"kind_{k}"] = "" if mu > 0 else ("collision" if sc["collision"][0] else "empty" if sc["empty"][0]
+                                                else "no_fc")
 
 
 def add_pads_scores(chosen: list[dict], scenes: int, views: int) -> None:
@@ -290,7 +297,8 @@ def plot(rows: list[dict[str, Any]], path: str, rows_pads: list[dict[str, Any]] 
     ax.set_yticks(range(0, 101, 20))
     ax.set_xlabel("AP evaluator's force-closure mu of the grasp (bar labels: n)")
     ax.set_ylabel("physical success (%)")
-    ax.set_title("Metric vs PyBullet: free-floating Panda (close, lift 10 cm, shake +-45 deg, hold 1 s)", fontsize=10)
+    ax.set_title("Metric vs PyBullet: free-floating Panda (close, lift 10 cm, shake +-45 deg, hold 1 s;\n"
+                 "an approach contact above the collision-reflex force fails)", fontsize=9)
     ax.legend(fontsize=8, loc="upper center", ncol=2, frameon=False)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
@@ -366,10 +374,11 @@ def report(out: dict[str, Any], args: argparse.Namespace) -> dict[str, Any]:
     """Print and store the tables of ``out["trials"]`` for both contact models; plot the default one."""
     chosen, detectors = out["trials"], out["args"]["detectors"]
     a = out["args"]
-    add_empty1_scores(chosen, a["scenes"], a["views"])
+    add_alt_scores(chosen, a["scenes"], a["views"])
     rows = summarize(chosen, detectors)
     rows_pads = summarize(chosen, detectors, "pads")
     rows_e1 = summarize(chosen, detectors, "empty1")
+    rows_panda = summarize(chosen, detectors, "panda")
     print(f"\nBuckets by the AP evaluator's default score (central-line contacts, graspnetAPI's model), "
           f"{out['mode']}:\n")
     table = print_table(rows)
@@ -377,8 +386,11 @@ def report(out: dict[str, Any], args: argparse.Namespace) -> dict[str, Any]:
     table_pads = print_table(rows_pads)
     print("\nThe same trials bucketed with eval_image(empty_thresh=1) (empty only without any model point):\n")
     table_e1 = print_table(rows_e1[:len(BUCKETS) + len(FAIL_KINDS)])
+    print("\nThe same trials bucketed with eval_image(collision_model='panda') (the Panda hand's finger and hand-body "
+          "boxes in the collision test):\n")
+    table_panda = print_table(rows_panda)
     out.update(rows=rows, table=table, rows_pads=rows_pads, table_pads=table_pads, rows_empty1=rows_e1,
-               table_empty1=table_e1)
+               table_empty1=table_e1, rows_panda=rows_panda, table_panda=table_panda)
     Path(args.out).write_text(json.dumps(out, indent=1))
     plot(rows, args.plot or str(Path(args.out).with_suffix(".png")), rows_pads)
     return out

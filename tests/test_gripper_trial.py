@@ -74,3 +74,26 @@ def test_finger_landing_on_neighbour_is_a_collision(trial):
         r2 = free.run([(o, T), (o, T2)], 0, t, R_TOP, 0.06, 0.02)
     assert r2.reason != "collision" and r2.success == r2.lifted
     assert r2.approach_force == r.approach_force  # the rule only judges, the physics is the same
+
+
+def test_panda_collision_model_agrees_with_the_trial():
+    """ap.panda_box_test (the evaluator's experimental Panda collision model) calls the neighbour grasp a
+    collision and the clean one not; graspnetAPI's small gripper misses the neighbour under the hand body."""
+    from dyngrasp.evaluation.ap import gripper_box_test, model_points, panda_box_test
+    from dyngrasp.geometry import transform_points
+
+    o, T, h = _box_scene()
+    t = (T[:3, 3] + [0.0, 0.0, h / 2])[None]
+    pts = transform_points(T, model_points(BOX))
+    args = (t, R_TOP[None], np.array([0.06]), np.array([0.02]))
+    assert not panda_box_test(pts, *args)[0]
+    T2 = T.copy()
+    T2[1, 3] = 0.055
+    both = np.concatenate([pts, transform_points(T2, model_points(BOX))])
+    assert panda_box_test(both, *args)[0]
+    # a neighbour 8 cm away sits under the 20.8 cm wide hand body, not under the evaluation gripper's palm
+    T3 = T.copy()
+    T3[1, 3] = 0.08
+    T3[2, 3] += 0.045  # raised: its bottom is above the fingertips' reach, its top under the hand
+    far = np.concatenate([pts, transform_points(T3, model_points(BOX))])
+    assert panda_box_test(far, *args)[0] and not gripper_box_test(far, *args)[0][0]

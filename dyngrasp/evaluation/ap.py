@@ -44,7 +44,7 @@ from ..grippers import GRASPNET_EVAL
 
 __all__ = [
     "MU_LIST", "TOP_K", "eval_image", "grasp_scores", "eval_scene", "eval_split", "precision_at_k", "gripper_box_test",
-    "model_points", "table_points", "summarize_accuracy", "make_detector", "DETECTORS",
+    "model_points", "table_points", "summarize_accuracy", "make_detector", "DETECTORS", "panda_box_test",
 ]
 
 MU_LIST = (0.2, 0.4, 0.6, 0.8, 1.0, 1.2)  # friction coefficients, columns of the accuracy array
@@ -170,6 +170,45 @@ def gripper_box_test(points: np.ndarray, translations: np.ndarray, rotations: np
     return collision, inner
 
 
+#: The Franka Panda hand as PyBullet simulates it (convex hulls of pybullet_data's franka_panda collision
+#: meshes, envs/gripper_trial.py), in the gripper frame relative to the fingertips at x = depth:
+#: fingers 5.38 cm long, 2.1 cm tall, 1.5-2.6 cm thick from the pad outward; the hand body behind them,
+#: 20.8 cm wide, from 4.62 cm behind the fingertips (palm face, 4.1 cm tall) to 13.8 cm (6.3 cm tall).
+PANDA_FINGER = (0.0538, 0.021, 0.02)  # length, height, thickness (m)
+PANDA_HAND = ((0.0462, 0.076, 0.041), (0.076, 0.138, 0.063))  # (from, to behind the tips, height) per block
+PANDA_HAND_HALF_WIDTH = 0.104  # m
+PANDA_MAX_WIDTH = 0.08  # m
+PANDA_OUTLIER = 0.15  # m, scene crop margin for the Panda model (the hand is 20 cm wide)
+COLLISION_MODELS = ("graspnet", "panda")
+
+
+def panda_box_test(points: np.ndarray, translations: np.ndarray, rotations: np.ndarray, widths: np.ndarray,
+                   depths: np.ndarray, chunk: int = 4_000_000) -> np.ndarray:
+    """Collision (N,) bool of N grasps with the Panda hand (:data:`PANDA_FINGER`, :data:`PANDA_HAND`)
+    against points (P, 3), same frame: any point inside a finger box (opening ``min(w, 0.08)``) or a
+    hand-body box. An experimental alternative to graspnetAPI's small evaluation gripper, see
+    ``benchmarks/physics_agreement.py``."""
+    points = np.asarray(points, dtype=float).reshape(-1, 3)
+    n = len(translations)
+    collision = np.zeros(n, dtype=bool)
+    if n == 0 or len(points) == 0:
+        return collision
+    L, H, T = PANDA_FINGER
+    step = max(1, chunk // max(len(points), 1))
+    for s in range(0, n, step):
+        t, R = translations[s:s + step], rotations[s:s + step]
+        w = np.minimum(widths[s:s + step, None], PANDA_MAX_WIDTH) / 2.0
+        d = depths[s:s + step, None]
+        local = np.einsum("npk,nkj->npj", points[None] - t[:, None], R)
+        back = d - local[..., 0]  # distance behind the fingertips
+        y, z = np.abs(local[..., 1]), np.abs(local[..., 2])
+        hit = (back > 0) & (back < L) & (z < H / 2) & (y > w) & (y < w + T)
+        for lo, hi, h in PANDA_HAND:
+            hit |= (back > lo) & (back < hi) & (z < h / 2) & (y < PANDA_HAND_HALF_WIDTH)
+        collision[s:s + step] = hit.any(axis=1)
+    return collision
+
+
 # ---------------------------------------------------------------------- precision
 def precision_at_k(scores: np.ndarray, mus: Sequence[float] = MU_LIST, top_k: int = TOP_K) -> np.ndarray:
     """(top_k, len(mus)) P@k: ``scores`` (sorted by confidence, descending) are the grasps' smallest
@@ -187,7 +226,7 @@ def precision_at_k(scores: np.ndarray, mus: Sequence[float] = MU_LIST, top_k: in
 
 # ---------------------------------------------------------------------- per image
 def eval_image(grasps: GraspSet, scene: dict[str, Any], view: int, *, pads: bool = False,
-               return_details: bool = False, empty_thresh: int = EMPTY_THRESH):
+               return_details: bool = False, empty_thresh: int = EMPTY_THRESH, collision_model: str = "graspnet"):
     """Accuracy array (50, 6) (k = 1..50 by mu in ``MU_LIST``, fractions) of camera-frame ``grasps``
     on image ``view`` of ``scene`` (a dict from :func:`envs.datasets.build_test_scene`).
 
@@ -195,10 +234,14 @@ def eval_image(grasps: GraspSet, scene: dict[str, Any], view: int, *, pads: bool
     (stricter than graspnetAPI's central-line contact model). ``empty_thresh``: a grasp with fewer
     model points in its closing region is empty (graspnetAPI: 10; an experimental option, see
     ``benchmarks/physics_agreement.py``: on our 3-10 cm objects at 8 mm voxels real fingertip grasps
-    have 4-9). With ``return_details`` also returns
+    have 4-9). ``collision_model="panda"`` (experimental) replaces the evaluation gripper's finger and
+    palm boxes in the collision test by the Panda hand's (:func:`panda_box_test`, scene crop +- 15 cm);
+    the empty test is unchanged. With ``return_details`` also returns
     a dict with the evaluated grasps (``grasps``, camera frame, by descending confidence), their
     ``object`` index, ``collision``, ``empty`` and ``mu`` (-1 = failure).
     """
+    if collision_model not in COLLISION_MODELS:
+        raise ValueError(f"unknown collision_model {collision_model!r}; expected one of {COLLISION_MODELS}")
     acc = np.zeros((TOP_K, len(MU_LIST)))
     details: dict[str, Any] = {"grasps": GraspSet.empty("camera"), "object": np.zeros(0, int),
                                "collision": np.zeros(0, bool), "empty": np.zeros(0, bool), "mu": np.zeros(0)}
@@ -240,6 +283,10 @@ def eval_image(grasps: GraspSet, scene: dict[str, Any], view: int, *, pads: bool
         crop = scene_pts[((scene_pts > lo) & (scene_pts < hi)).all(axis=1)]
         gi = g[idx]
         col, inner = gripper_box_test(crop, gi.translations, gi.rotations, gi.widths, gi.depths)
+        if collision_model == "panda":
+            lo, hi = pts[i].min(axis=0) - PANDA_OUTLIER, pts[i].max(axis=0) + PANDA_OUTLIER
+            wide = scene_pts[((scene_pts > lo) & (scene_pts < hi)).all(axis=1)]
+            col = panda_box_test(wide, gi.translations, gi.rotations, gi.widths, gi.depths)
         empty = inner < empty_thresh
         score = np.full(len(idx), -1.0)
         ok = ~(col | empty)
@@ -263,13 +310,15 @@ def eval_image(grasps: GraspSet, scene: dict[str, Any], view: int, *, pads: bool
 
 
 def grasp_scores(grasps: GraspSet, scene: dict[str, Any], view: int, *, pads: bool = False,
-                 empty_thresh: int = EMPTY_THRESH) -> dict[str, np.ndarray]:
+                 empty_thresh: int = EMPTY_THRESH, collision_model: str = "graspnet") -> dict[str, np.ndarray]:
     """Per-grasp scores of camera-frame ``grasps`` on image ``view`` of ``scene``, in input order: the
     steps of :func:`eval_image` that act on one grasp (width clip, nearest-model-point object, collision
     and empty test, force closure) without NMS or the top-k cut. Returns ``object`` (N,) int,
     ``collision`` and ``empty`` (N,) bool and ``mu`` (N,) (the smallest passing mu of ``MU_LIST``, -1 =
     failure). On the grasps ``eval_image(..., return_details=True)`` returns it gives the same values
-    (with the same ``pads`` and ``empty_thresh``)."""
+    (with the same ``pads``, ``empty_thresh`` and ``collision_model``)."""
+    if collision_model not in COLLISION_MODELS:
+        raise ValueError(f"unknown collision_model {collision_model!r}; expected one of {COLLISION_MODELS}")
     n = len(grasps)
     out = {"object": np.full(n, -1, dtype=np.int64), "collision": np.zeros(n, bool), "empty": np.zeros(n, bool),
            "mu": np.full(n, -1.0)}
@@ -296,6 +345,10 @@ def grasp_scores(grasps: GraspSet, scene: dict[str, Any], view: int, *, pads: bo
         crop = scene_pts[((scene_pts > lo) & (scene_pts < hi)).all(axis=1)]
         gi = g[idx]
         col, inner = gripper_box_test(crop, gi.translations, gi.rotations, gi.widths, gi.depths)
+        if collision_model == "panda":
+            lo, hi = pts[i].min(axis=0) - PANDA_OUTLIER, pts[i].max(axis=0) + PANDA_OUTLIER
+            wide = scene_pts[((scene_pts > lo) & (scene_pts < hi)).all(axis=1)]
+            col = panda_box_test(wide, gi.translations, gi.rotations, gi.widths, gi.depths)
         empty = inner < empty_thresh
         ok = ~(col | empty)
         out["collision"][idx], out["empty"][idx] = col, empty
