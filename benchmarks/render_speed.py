@@ -1,6 +1,9 @@
 """Per-frame cost of the two renderers on the same scene, measured in one run.
 
     python benchmarks/render_speed.py [--frames 20]
+
+The env runs state-only and the frame is drawn after each step, so every frame sees the arm and the
+objects where they have moved to (the ray caster reuses a part's last cast only if it has not moved).
 """
 
 from __future__ import annotations
@@ -21,7 +24,7 @@ def main() -> None:
     args = ap.parse_args()
     res = {}
     for renderer in ("raycast", "tiny"):
-        env = gym.make("ConveyorGrasp-v0", camera={"renderer": renderer})
+        env = gym.make("ConveyorGrasp-v0", obs_mode="state", camera={"renderer": renderer})
         env.reset(seed=0)
         cam, rng = env.unwrapped.camera, np.random.default_rng(0)
         ms = []
