@@ -281,8 +281,7 @@ def test_numpy_decode_matches_the_anchor_rotations():
 def test_voxel_filter_and_box_test_match_the_heuristic_detector():
     from scipy.spatial import cKDTree
 
-    from dyngrasp.detection.heuristic import _box_test, _voxel_down
-    from dyngrasp.rngnet.decode import box_test
+    from dyngrasp.detection.heuristic import _voxel_down, box_test
     from dyngrasp.rngnet.patches import strided_points, voxel_down
 
     rng = np.random.default_rng(0)
@@ -295,8 +294,8 @@ def test_voxel_filter_and_box_test_match_the_heuristic_detector():
     R = rngnet_rotation(rng.uniform(-1.5, 1.5, n), rng.uniform(-1, 1, n), rng.uniform(-1, 1, n))
     w = rng.uniform(0.02, 0.08, n)
     tree = cKDTree(cloud)
-    col, inner = box_test(tree, cloud, t, R, w, 0.02, PANDA)
-    col0, inner0 = _box_test(tree, cloud, t, R, w, 0.02, PANDA)
+    col, inner = box_test(tree, cloud, t, R, w, 0.02, PANDA, dtype=np.float32)  # RNGNet's arithmetic
+    col0, inner0 = box_test(tree, cloud, t, R, w, 0.02, PANDA)  # the float64 reference
     np.testing.assert_array_equal(col, col0)
     np.testing.assert_array_equal(inner, inner0)
     assert 0 < col.sum() < n

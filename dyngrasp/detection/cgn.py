@@ -263,9 +263,9 @@ class CGNDetector:
         if self.collision_check:  # fingers or palm through observed points -> drop
             from scipy.spatial import cKDTree
 
-            from .heuristic import _box_test
+            from .heuristic import box_test
 
-            col, _ = _box_test(cKDTree(cloud), cloud, t, R, widths, self.depth, self.gripper)
+            col, _ = box_test(cKDTree(cloud), cloud, t, R, widths, self.depth, self.gripper)
             t, R, widths, scores = t[~col], R[~col], widths[~col], scores[~col]
         t_cam = (t + mean - twc) @ Rwc  # centred world -> camera
         R_cam = np.einsum("ji,njk->nik", Rwc, R)

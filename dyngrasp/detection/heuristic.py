@@ -30,6 +30,8 @@ Pipeline on one RGB-D frame, all in the camera frame (metres):
 
 from __future__ import annotations
 
+import itertools
+
 import numpy as np
 from scipy.spatial import cKDTree
 
@@ -85,11 +87,14 @@ def _voxel_down(points: np.ndarray, voxel: float) -> np.ndarray:
     return sums / counts[:, None]
 
 
-def _box_test(tree: cKDTree, points: np.ndarray, t: np.ndarray, R: np.ndarray, w: np.ndarray, depth: float,
-              gripper: GripperSpec) -> tuple[np.ndarray, np.ndarray]:
+def box_test(tree: cKDTree, points: np.ndarray, t: np.ndarray, R: np.ndarray, w: np.ndarray, depth: float,
+             gripper: GripperSpec, margin: float = 0.0, dtype=np.float64) -> tuple[np.ndarray, np.ndarray]:
     """Point-box test of the gripper against ``points`` (indexed by ``tree``): fingers x in (depth - L, depth),
-    |y| in (w/2, w/2 + fw), |z| < h/2; palm x in (depth - L - pd, depth - L], |y| < w/2 + fw.
-    Returns (collision (N,), points in the closing region (N,)); only points near each gripper are visited."""
+    |y| in (w/2, w/2 + fw), |z| < h/2; palm x in (depth - L - pd, depth - L], |y| < w/2 + fw. ``dtype`` of the
+    (grasp, point) pair arithmetic: the tests are at millimetres, so float32 (RNGNet's choice, faster) resolves
+    them to micrometres; float64 is the reference. ``margin`` (m) shrinks the finger and palm boxes on every
+    side, so points that noise pushed just inside them do not count. Returns (collision (N,), points in the
+    closing region (N,)); only points near each gripper are visited."""
     n = len(t)
     col = np.zeros(n, dtype=bool)
     inner = np.zeros(n, dtype=np.int64)
@@ -99,20 +104,22 @@ def _box_test(tree: cKDTree, points: np.ndarray, t: np.ndarray, R: np.ndarray, w
     half_x = (L + pd) / 2.0
     centres = t + (depth - half_x) * R[:, :, 0]
     radius = np.sqrt(half_x ** 2 + (w / 2.0 + fw) ** 2 + (h / 2.0) ** 2)
-    nbrs = tree.query_ball_point(centres, r=radius)
-    gid = np.repeat(np.arange(n), [len(b) for b in nbrs])
-    if len(gid) == 0:
+    counts = tree.query_ball_point(centres, r=radius, return_length=True)
+    if counts.sum() == 0:
         return col, inner
-    pid = np.concatenate([np.asarray(b, dtype=np.int64) for b in nbrs])
-    loc = np.einsum("mk,mkj->mj", points[pid] - t[gid], R[gid])
-    x, y, z = loc[:, 0], loc[:, 1], loc[:, 2]
-    hw = w[gid] / 2.0
-    in_z = np.abs(z) < h / 2.0
+    nbrs = tree.query_ball_point(centres, r=radius, return_sorted=False)
+    gid = np.repeat(np.arange(n), counts)
+    pid = np.fromiter(itertools.chain.from_iterable(nbrs), dtype=np.int64, count=int(counts.sum()))
+    pd_, td, Rd = points.astype(dtype, copy=False), t.astype(dtype, copy=False), R.astype(dtype, copy=False)
+    loc = np.einsum("mk,mkj->mj", pd_[pid] - td[gid], Rd[gid])
+    x, y, z = loc[:, 0], np.abs(loc[:, 1]), np.abs(loc[:, 2])
+    hw = (w.astype(dtype) / dtype(2.0))[gid]
     in_x = (x > depth - L) & (x < depth)
-    fingers = in_x & (np.abs(y) > hw) & (np.abs(y) < hw + fw)
-    palm = (x > depth - L - pd) & (x <= depth - L) & (np.abs(y) < hw + fw)
-    col = np.bincount(gid, weights=(in_z & (fingers | palm)), minlength=n) > 0
-    inner = np.bincount(gid, weights=(in_z & in_x & (np.abs(y) <= hw)), minlength=n).astype(np.int64)
+    inner = np.bincount(gid, weights=(z < h / 2.0) & in_x & (y <= hw), minlength=n).astype(np.int64)
+    m = margin
+    fingers = (x > depth - L + m) & (x < depth - m) & (y > hw + m) & (y < hw + fw - m)
+    palm = (x > depth - L - pd + m) & (x <= depth - L - m) & (y < hw + fw - m)
+    col = np.bincount(gid, weights=(z < h / 2.0 - m) & (fingers | palm), minlength=n) > 0
     return col, inner
 
 
@@ -298,7 +305,7 @@ class HeuristicDetector:
         top = np.argsort(-scores, kind="stable")[: 20 * self.max_grasps]
         order = top[grasp_nms(t[top], R[top], scores[top], 0.01, np.deg2rad(15.0))][: 10 * self.max_grasps]
         t, R, widths, scores = t[order], R[order], widths[order], scores[order]
-        col, inner = _box_test(tree, cloud, t, R, widths, self.depth, g)
+        col, inner = box_test(tree, cloud, t, R, widths, self.depth, g)
         good = ~col & (inner >= self.min_inner)
         t, R, widths, scores = t[good], R[good], widths[good], scores[good]
         if len(t) == 0:

@@ -6,19 +6,19 @@ work on a busy 2-core machine.
 
 from __future__ import annotations
 
-import itertools
 from collections.abc import Mapping
 
 import numpy as np
 import torch
 from scipy.spatial import cKDTree
 
+from ..detection.heuristic import box_test
 from ..grasps import GraspSet
 from ..grippers import GripperSpec
 from .anchors import THETA_BINS
 from .patches import voxel_down
 
-__all__ = ["decode", "collision_free", "box_test"]
+__all__ = ["decode", "collision_free"]
 
 MAX_GAMMA = np.pi / 3  # anchors with |gamma| >= 60 degrees are dropped, as in the reference decoder
 _STEP = np.pi / THETA_BINS
@@ -84,42 +84,6 @@ def decode(out: Mapping[str, torch.Tensor | np.ndarray], centres: torch.Tensor |
                     score.reshape(-1)[keep], frame="camera", heights=gripper.height)
 
 
-def box_test(tree: cKDTree, points: np.ndarray, t: np.ndarray, R: np.ndarray, w: np.ndarray, depth: float,
-             gripper: GripperSpec, margin: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
-    """Point-box test of the gripper against ``points`` (indexed by ``tree``): fingers x in (depth - L, depth),
-    |y| in (w/2, w/2 + fw), |z| < h/2; palm x in (depth - L - pd, depth - L], |y| < w/2 + fw (the heuristic
-    detector's test). ``margin`` (m) shrinks the finger and palm boxes on every side, so points that noise
-    pushed just inside them do not count. Returns (collision (N,), points in the closing region (N,)); only
-    points near each gripper are visited."""
-    n = len(t)
-    col = np.zeros(n, dtype=bool)
-    inner = np.zeros(n, dtype=np.int64)
-    if n == 0 or len(points) == 0:
-        return col, inner
-    L, fw, h, pd = gripper.finger_length, gripper.finger_width, gripper.height, gripper.palm_depth
-    half_x = (L + pd) / 2.0
-    centres = t + (depth - half_x) * R[:, :, 0]
-    radius = np.sqrt(half_x ** 2 + (w / 2.0 + fw) ** 2 + (h / 2.0) ** 2)
-    counts = tree.query_ball_point(centres, r=radius, return_length=True)
-    if counts.sum() == 0:
-        return col, inner
-    nbrs = tree.query_ball_point(centres, r=radius, return_sorted=False)
-    gid = np.repeat(np.arange(n), counts)
-    pid = np.fromiter(itertools.chain.from_iterable(nbrs), dtype=np.int64, count=int(counts.sum()))
-    # float32 for the (grasp, point) pairs: the tests are at millimetres, float32 resolves micrometres
-    p32, t32, R32 = points.astype(np.float32), t.astype(np.float32), R.astype(np.float32)
-    loc = np.einsum("mk,mkj->mj", p32[pid] - t32[gid], R32[gid])
-    x, y, z = loc[:, 0], np.abs(loc[:, 1]), np.abs(loc[:, 2])
-    hw = (w.astype(np.float32) / np.float32(2.0))[gid]
-    in_x = (x > depth - L) & (x < depth)
-    inner = np.bincount(gid, weights=(z < h / 2.0) & in_x & (y <= hw), minlength=n).astype(np.int64)
-    m = margin
-    fingers = (x > depth - L + m) & (x < depth - m) & (y > hw + m) & (y < hw + fw - m)
-    palm = (x > depth - L - pd + m) & (x <= depth - L - m) & (y < hw + fw - m)
-    col = np.bincount(gid, weights=(z < h / 2.0 - m) & (fingers | palm), minlength=n) > 0
-    return col, inner
-
-
 def collision_free(grasps: GraspSet, points: np.ndarray, gripper: GripperSpec, voxel: float = 0.005,
                    min_inner: int = 2, margin: float = 0.0) -> np.ndarray:
     """(N,) True for grasps whose fingers and palm hold no observed point and whose closing region holds more
@@ -134,5 +98,5 @@ def collision_free(grasps: GraspSet, points: np.ndarray, gripper: GripperSpec, v
         return np.zeros(len(grasps), dtype=bool)
     tree = cKDTree(cloud, balanced_tree=False, compact_nodes=False)
     col, inner = box_test(tree, cloud, grasps.translations, grasps.rotations, grasps.widths,
-                          float(np.mean(grasps.depths)), gripper, margin)
+                          float(np.mean(grasps.depths)), gripper, margin, dtype=np.float32)
     return ~col & (inner > min_inner)
