@@ -49,8 +49,10 @@ def bucket_of(mu: float) -> str:
     return "-1"
 
 
-def collect_pool(detectors: list[str], scenes: int, views: int, seed: int, progress: bool) -> list[dict[str, Any]]:
-    """Evaluated grasps (world frame) of the detectors on the seen test scenes, deduplicated per scene."""
+def collect_pool(detectors: list[str], scenes: int, views: int, seed: int, progress: bool,
+                 collision_model: str = "graspnet") -> list[dict[str, Any]]:
+    """Evaluated grasps (world frame) of the detectors on the seen test scenes, deduplicated per scene;
+    scored with ``eval_image(..., collision_model=collision_model)``."""
     from tqdm import tqdm
 
     from dyngrasp.evaluation.ap import eval_image, grasp_scores, make_detector, scene_frame
@@ -70,8 +72,8 @@ def collect_pool(detectors: list[str], scenes: int, views: int, seed: int, progr
                 det.set_scene({k: (str(n), np.asarray(T)) for k, (n, T) in
                                enumerate(zip(scene["object_catalogue"], scene["T_world_obj"]))})
             grasps = det.detect(scene_frame(scene, v))
-            _, det_info = eval_image(grasps, scene, v, return_details=True)
-            mu_pads = grasp_scores(det_info["grasps"], scene, v, pads=True)["mu"]
+            _, det_info = eval_image(grasps, scene, v, return_details=True, collision_model=collision_model)
+            mu_pads = grasp_scores(det_info["grasps"], scene, v, pads=True, collision_model=collision_model)["mu"]
             g = det_info["grasps"].transformed(scene["T_world_cam"][v], "world")
             for j in range(len(g)):
                 key = (d, i, *np.round(g.translations[j], 3), *np.round(g.rotations[j].ravel(), 2),
@@ -261,18 +263,19 @@ def print_table(rows: list[dict[str, Any]]) -> str:
     return text
 
 
-def plot(rows: list[dict[str, Any]], path: str, rows_pads: list[dict[str, Any]] | None = None) -> None:
-    """Bars of physical success per bucket with Wilson 95 % intervals: the default score's buckets and,
-    if given, the pads=True buckets of the same trials next to them."""
+def plot(rows: list[dict[str, Any]], path: str, rows_panda: list[dict[str, Any]] | None = None,
+         label: str = "graspnetAPI's collision model (default)") -> None:
+    """Bars of physical success per bucket with Wilson 95 % intervals: the score's buckets and, if given,
+    the collision_model='panda' buckets of the same trials next to them."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     labels = list(BUCKETS) + [f"-1 {k}" for k in FAIL_KINDS]
-    series = [("central-line contacts (default)", rows, "tab:blue")]
-    if rows_pads is not None:
-        series.append(("pad contacts (pads=True)", rows_pads, "tab:orange"))
+    series = [(label, rows, "tab:blue")]
+    if rows_panda is not None:
+        series.append(("Panda hand collision model (experimental)", rows_panda, "tab:orange"))
     fig, ax = plt.subplots(figsize=(8, 3.8))
     width = 0.8 / len(series)
     for j, (name, rs, color) in enumerate(series):
@@ -321,6 +324,9 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     ap.add_argument("--force-limit", type=float, default=20.0,
                     help="N: an approach contact above it fails the grasp as 'collision' (0 = off; default 20, "
                          "the Panda's collision reflex)")
+    ap.add_argument("--collision-model", default="graspnet", choices=["graspnet", "panda"],
+                    help="the evaluator's collision model the pool is scored and sampled by (default graspnet: the "
+                         "AP table's; panda: experimental)")
     ap.add_argument("--physics-hz", type=float, default=None, help="override the trial's physics rate")
     ap.add_argument("--solver-iterations", type=int, default=None, help="override the trial's solver iterations")
     ap.add_argument("--rescore", default=None, metavar="JSON",
@@ -343,6 +349,8 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     progress = not args.no_progress
     key = {"detectors": args.detectors, "scenes": args.scenes, "views": args.views, "seed": args.seed,
            "testset": scene_fingerprint()}
+    if args.collision_model != "graspnet":
+        key["collision_model"] = args.collision_model
     pool = None
     if args.pool_cache and Path(args.pool_cache).exists():
         cached = json.loads(Path(args.pool_cache).read_text())
@@ -350,7 +358,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
             pool = cached["pool"]
             print(f"pool: loaded {args.pool_cache}", flush=True)
     if pool is None:
-        pool = collect_pool(args.detectors, args.scenes, args.views, args.seed, progress)
+        pool = collect_pool(args.detectors, args.scenes, args.views, args.seed, progress, args.collision_model)
         if args.pool_cache:
             Path(args.pool_cache).write_text(json.dumps({"key": key, "pool": pool}))
     counts = defaultdict(int)
@@ -379,8 +387,10 @@ def report(out: dict[str, Any], args: argparse.Namespace) -> dict[str, Any]:
     rows_pads = summarize(chosen, detectors, "pads")
     rows_e1 = summarize(chosen, detectors, "empty1")
     rows_panda = summarize(chosen, detectors, "panda")
-    print(f"\nBuckets by the AP evaluator's default score (central-line contacts, graspnetAPI's model), "
-          f"{out['mode']}:\n")
+    cm = out["args"].get("collision_model", "graspnet")
+    what = "default score (central-line contacts, graspnetAPI's model)" if cm == "graspnet" else \
+        f"score with collision_model={cm!r} (sampled by it)"
+    print(f"\nBuckets by the AP evaluator's {what}, {out['mode']}:\n")
     table = print_table(rows)
     print("\nThe same trials bucketed by eval_image(pads=True) (contacts on the finger pads):\n")
     table_pads = print_table(rows_pads)
@@ -392,7 +402,8 @@ def report(out: dict[str, Any], args: argparse.Namespace) -> dict[str, Any]:
     out.update(rows=rows, table=table, rows_pads=rows_pads, table_pads=table_pads, rows_empty1=rows_e1,
                table_empty1=table_e1, rows_panda=rows_panda, table_panda=table_panda)
     Path(args.out).write_text(json.dumps(out, indent=1))
-    plot(rows, args.plot or str(Path(args.out).with_suffix(".png")), rows_pads)
+    plot(rows, args.plot or str(Path(args.out).with_suffix(".png")), rows_panda if cm == "graspnet" else None,
+         "graspnetAPI's collision model (default)" if cm == "graspnet" else f"collision_model={cm!r}")
     return out
 
 
