@@ -108,8 +108,8 @@ def test_close_twice_and_render_modes():
     assert img.dtype == np.uint8 and img.shape == (360, 480, 3)
     env.close()
     env.close()
-    with pytest.raises(ValueError, match="render_mode"):
-        gym.make("ConveyorGrasp-v0", render_mode="video")
+    with pytest.raises(ValueError, match="render_mode"), pytest.warns(UserWarning, match="render_mode='video'"):
+        gym.make("ConveyorGrasp-v0", render_mode="video")  # gymnasium warns, then our env raises
 
 
 def test_memory_does_not_grow():
