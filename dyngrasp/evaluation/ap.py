@@ -209,6 +209,20 @@ def panda_box_test(points: np.ndarray, translations: np.ndarray, rotations: np.n
     return collision
 
 
+def _collision_and_empty(g: GraspSet, obj_pts: np.ndarray, scene_pts: np.ndarray, empty_thresh: int,
+                         collision_model: str) -> tuple[np.ndarray, np.ndarray]:
+    """(collision, empty) (N,) bool of grasps ``g`` assigned to the object with model points ``obj_pts``,
+    against ``scene_pts`` (all objects and the table, same frame), cropped around the object."""
+    lo, hi = obj_pts.min(axis=0) - OUTLIER, obj_pts.max(axis=0) + OUTLIER
+    crop = scene_pts[((scene_pts > lo) & (scene_pts < hi)).all(axis=1)]
+    col, inner = gripper_box_test(crop, g.translations, g.rotations, g.widths, g.depths)
+    if collision_model == "panda":
+        lo, hi = obj_pts.min(axis=0) - PANDA_OUTLIER, obj_pts.max(axis=0) + PANDA_OUTLIER
+        wide = scene_pts[((scene_pts > lo) & (scene_pts < hi)).all(axis=1)]
+        col = panda_box_test(wide, g.translations, g.rotations, g.widths, g.depths)
+    return col, inner < empty_thresh
+
+
 # ---------------------------------------------------------------------- precision
 def precision_at_k(scores: np.ndarray, mus: Sequence[float] = MU_LIST, top_k: int = TOP_K) -> np.ndarray:
     """(top_k, len(mus)) P@k: ``scores`` (sorted by confidence, descending) are the grasps' smallest
@@ -279,15 +293,8 @@ def eval_image(grasps: GraspSet, scene: dict[str, Any], view: int, *, pads: bool
     for i, idx in enumerate(per_obj):
         if len(idx) == 0:
             continue
-        lo, hi = pts[i].min(axis=0) - OUTLIER, pts[i].max(axis=0) + OUTLIER
-        crop = scene_pts[((scene_pts > lo) & (scene_pts < hi)).all(axis=1)]
         gi = g[idx]
-        col, inner = gripper_box_test(crop, gi.translations, gi.rotations, gi.widths, gi.depths)
-        if collision_model == "panda":
-            lo, hi = pts[i].min(axis=0) - PANDA_OUTLIER, pts[i].max(axis=0) + PANDA_OUTLIER
-            wide = scene_pts[((scene_pts > lo) & (scene_pts < hi)).all(axis=1)]
-            col = panda_box_test(wide, gi.translations, gi.rotations, gi.widths, gi.depths)
-        empty = inner < empty_thresh
+        col, empty = _collision_and_empty(gi, pts[i], scene_pts, empty_thresh, collision_model)
         score = np.full(len(idx), -1.0)
         ok = ~(col | empty)
         if ok.any():
@@ -341,15 +348,8 @@ def grasp_scores(grasps: GraspSet, scene: dict[str, Any], view: int, *, pads: bo
 
     for i in np.unique(out["object"]):
         idx = np.nonzero(out["object"] == i)[0]
-        lo, hi = pts[i].min(axis=0) - OUTLIER, pts[i].max(axis=0) + OUTLIER
-        crop = scene_pts[((scene_pts > lo) & (scene_pts < hi)).all(axis=1)]
         gi = g[idx]
-        col, inner = gripper_box_test(crop, gi.translations, gi.rotations, gi.widths, gi.depths)
-        if collision_model == "panda":
-            lo, hi = pts[i].min(axis=0) - PANDA_OUTLIER, pts[i].max(axis=0) + PANDA_OUTLIER
-            wide = scene_pts[((scene_pts > lo) & (scene_pts < hi)).all(axis=1)]
-            col = panda_box_test(wide, gi.translations, gi.rotations, gi.widths, gi.depths)
-        empty = inner < empty_thresh
+        col, empty = _collision_and_empty(gi, pts[i], scene_pts, empty_thresh, collision_model)
         ok = ~(col | empty)
         out["collision"][idx], out["empty"][idx] = col, empty
         if ok.any():
