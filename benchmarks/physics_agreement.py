@@ -1,17 +1,18 @@
 """Does the AP metric agree with physics? Evaluated grasps executed with a free-floating Panda hand.
 
-    python benchmarks/physics_agreement.py [--scenes 20] [--per-bucket 80] [--seed 0]
+    python benchmarks/physics_agreement.py [--scenes 20] [--per-bucket 80] [--seed 0] [--protocol panda]
         [--detectors oracle heuristic] [--single-object] [--force-limit 20] [--out out.json] [--plot out.png]
 
 1. *Pool*: on the first ``--scenes`` seen test scenes (:class:`envs.datasets.TestSet`, 4 views each),
    each detector (:func:`dyngrasp.evaluation.ap.make_detector`) predicts grasps per view and
-   :func:`dyngrasp.evaluation.ap.eval_image` (``return_details=True``) scores the grasps it evaluates
-   (after width clip, NMS and the top-50 cut): the smallest force-closure mu of {0.2, ..., 1.2}, or -1
-   for collision, empty or no force closure at 1.2. Grasps repeated across views (same world pose) are
-   pooled once.
+   :func:`dyngrasp.evaluation.ap.eval_image` (``return_details=True``, ``--protocol``) scores the grasps
+   it evaluates (after width clip, NMS and the top-50 cut): the smallest force-closure mu of
+   {0.2, ..., 1.2}, or -1 for collision, empty or no force closure at 1.2. Grasps repeated across views
+   (same world pose) are pooled once.
 2. *Sample* (seeded, ``--seed``) ``--per-bucket`` grasps into each bucket mu in [0.2, 0.4], [0.6, 0.8],
    [1.0, 1.2] and -1, balanced over the detectors; the -1 bucket is split evenly into collision,
-   empty (and not colliding) and force-closure failures (``no_fc``), reported separately.
+   empty (and not colliding) and force-closure failures (``no_fc``), reported separately (a kind with
+   too few grasps is filled from the others).
 3. *Execute* each with :mod:`envs.gripper_trial` (approach 10 cm, close, lift 10 cm, shake +-45 degrees
    about the approach axis, hold 1 s) in the *whole scene* (every object of the test scene at its pose,
    the table; a colliding grasp meets its obstacle) or, with ``--single-object``, the target alone.
@@ -19,11 +20,9 @@
    fails the grasp as ``collision`` (see :mod:`envs.gripper_trial`).
 4. Print per bucket: n, successes, physical success % and the Wilson 95 % interval, the trials held
    after the lift whatever the collision rule (``lifted``) and the failure reasons, also per -1 kind
-   and detector. The same trials are also bucketed by the evaluator's ``pads=True`` score and by
-   ``empty_thresh=1`` (an experimental empty rule: only a closing region without any model point is
-   empty) and by ``collision_model="panda"`` (experimental: the Panda hand's boxes in the collision
-   test instead of graspnetAPI's small evaluation gripper). Write all trials to ``--out`` (JSON) and a
-   bar plot to ``--plot`` (PNG).
+   and detector, for every evaluator protocol (:data:`dyngrasp.evaluation.ap.PROTOCOLS`) on the same
+   trials. Write all trials to ``--out`` (JSON) and a bar plot to ``--plot`` (PNG). ``--rescore
+   OLD.json`` re-tabulates earlier trials with the current evaluator instead of running new ones.
 """
 
 from __future__ import annotations
@@ -50,12 +49,12 @@ def bucket_of(mu: float) -> str:
 
 
 def collect_pool(detectors: list[str], scenes: int, views: int, seed: int, progress: bool,
-                 collision_model: str = "graspnet") -> list[dict[str, Any]]:
+                 protocol: str = "panda") -> list[dict[str, Any]]:
     """Evaluated grasps (world frame) of the detectors on the seen test scenes, deduplicated per scene;
-    scored with ``eval_image(..., collision_model=collision_model)``."""
+    scored with ``eval_image(..., protocol=protocol)``."""
     from tqdm import tqdm
 
-    from dyngrasp.evaluation.ap import eval_image, grasp_scores, make_detector, scene_frame
+    from dyngrasp.evaluation.ap import eval_image, make_detector, scene_frame
     from envs.datasets import TestSet
 
     ts = TestSet("seen", scenes=scenes, views=views)
@@ -72,8 +71,7 @@ def collect_pool(detectors: list[str], scenes: int, views: int, seed: int, progr
                 det.set_scene({k: (str(n), np.asarray(T)) for k, (n, T) in
                                enumerate(zip(scene["object_catalogue"], scene["T_world_obj"]))})
             grasps = det.detect(scene_frame(scene, v))
-            _, det_info = eval_image(grasps, scene, v, return_details=True, collision_model=collision_model)
-            mu_pads = grasp_scores(det_info["grasps"], scene, v, pads=True, collision_model=collision_model)["mu"]
+            _, det_info = eval_image(grasps, scene, v, return_details=True, protocol=protocol)
             g = det_info["grasps"].transformed(scene["T_world_cam"][v], "world")
             for j in range(len(g)):
                 key = (d, i, *np.round(g.translations[j], 3), *np.round(g.rotations[j].ravel(), 2),
@@ -83,16 +81,12 @@ def collect_pool(detectors: list[str], scenes: int, views: int, seed: int, progr
                 seen.add(key)
                 mu = float(det_info["mu"][j])
                 col, emp = bool(det_info["collision"][j]), bool(det_info["empty"][j])
-                kind = "" if mu > 0 else ("collision" if col else "empty" if emp else "no_fc")
-                mp = float(mu_pads[j])
                 pool.append({"detector": d, "scene": i, "view": v, "rank": j, "confidence": float(g.scores[j]),
                              "object": int(det_info["object"][j]),
                              "object_name": str(scene["object_catalogue"][det_info["object"][j]]),
                              "t": g.translations[j].tolist(), "R": g.rotations[j].tolist(),
                              "width": float(g.widths[j]), "depth": float(g.depths[j]), "mu": mu,
-                             "bucket": bucket_of(mu), "kind": kind, "collision": col, "empty": emp,
-                             "mu_pads": mp, "bucket_pads": bucket_of(mp),
-                             "kind_pads": "" if mp > 0 else ("collision" if col else "empty" if emp else "no_fc")})
+                             "bucket": bucket_of(mu), "kind": _kind(mu, col, emp), "collision": col, "empty": emp})
     return pool
 
 
@@ -160,19 +154,12 @@ def execute(chosen: list[dict], single_object: bool, views: int, scenes: int, pr
                 Path(partial).write_text(json.dumps(chosen[:k + 1]))
 
 
-SCORINGS = {"default": ("bucket", "kind"), "pads": ("bucket_pads", "kind_pads"), "empty1": ("bucket_e1", "kind_e1"),
-            "panda": ("bucket_panda", "kind_panda")}
-#: experimental evaluator options the trials are also bucketed by: suffix -> grasp_scores kwargs
-ALT_SCORES = {"e1": {"empty_thresh": 1}, "panda": {"collision_model": "panda"}}
-
-
-def summarize(chosen: list[dict], detectors: list[str], scoring: str = "default") -> list[dict[str, Any]]:
-    """Rows per bucket (and -1 kind, and detector) of the evaluator's score: ``default`` the
-    central-line contact model (graspnetAPI's, the AP table's), ``pads`` eval_image's ``pads=True``
-    model, ``empty1`` the default with ``empty_thresh=1``."""
+def summarize(chosen: list[dict], detectors: list[str], scoring: str | None = None) -> list[dict[str, Any]]:
+    """Rows per bucket (and -1 kind, and detector): by the score the trials were sampled by (``None``)
+    or by protocol ``scoring`` (the ``bucket_<scoring>`` fields of :func:`add_scores`)."""
     from dyngrasp.evaluation.stats import wilson_interval
 
-    bk, kk = SCORINGS[scoring]
+    bk, kk = ("bucket", "kind") if scoring is None else (f"bucket_{scoring}", f"kind_{scoring}")
 
     def row(label: str, items: list[dict]) -> dict[str, Any]:
         n = len(items)
@@ -196,56 +183,51 @@ def summarize(chosen: list[dict], detectors: list[str], scoring: str = "default"
     return rows
 
 
-def _kind(mu: float, c: dict) -> str:
-    return "" if mu > 0 else ("collision" if c["collision"] else "empty" if c["empty"] else "no_fc")
+def pool_weighted(rows: list[dict[str, Any]], pool_counts: dict[str, int]) -> dict[str, Any] | None:
+    """The -1 bucket's physical success as the pool holds it: the per-kind rates (the sample is split
+    evenly over the kinds) weighted by each kind's share of the pool's -1 grasps, with a normal-approximation
+    95 % interval (stratified variance). None when a kind of the pool has no trial."""
+    by = {r["bucket"]: r for r in rows}
+    total = sum(pool_counts.get(f"-1 {k}", 0) for k in FAIL_KINDS)
+    if not total:
+        return None
+    p, var = 0.0, 0.0
+    for k in FAIL_KINDS:
+        w = pool_counts.get(f"-1 {k}", 0) / total
+        r = by[f"-1 {k}"]
+        if w and not r["n"]:
+            return None
+        if w:
+            p += w * r["success"]
+            var += w * w * r["success"] * (1 - r["success"]) / r["n"]
+    half = 1.96 * var ** 0.5
+    return {"success": p, "ci95": [max(0.0, p - half), min(1.0, p + half)],
+            "weights": {k: pool_counts.get(f"-1 {k}", 0) / total for k in FAIL_KINDS}}
 
 
-def add_alt_scores(chosen: list[dict], scenes: int, views: int) -> None:
-    """Score the trials with each of :data:`ALT_SCORES` (``grasp_scores(..., **kwargs)``): ``mu_<suffix>``,
-    ``bucket_<suffix>``, ``kind_<suffix>``."""
-    from dyngrasp.evaluation.ap import grasp_scores
+def _kind(mu: float, collision: bool, empty: bool) -> str:
+    return "" if mu > 0 else ("collision" if collision else "empty" if empty else "no_fc")
+
+
+def add_scores(chosen: list[dict], scenes: int, views: int) -> None:
+    """Score the trials' grasps with every protocol of the current evaluator (``grasp_scores``):
+    ``mu_<protocol>``, ``bucket_<protocol>``, ``kind_<protocol>``."""
+    from dyngrasp.evaluation.ap import PROTOCOLS, grasp_scores
     from dyngrasp.geometry import invert_transform
     from dyngrasp.grasps import GraspSet
     from envs.datasets import TestSet
 
     ts = TestSet("seen", scenes=scenes, views=views)
     for c in chosen:
-        if all(f"mu_{k}" in c for k in ALT_SCORES):
-            continue
         scene = ts[c["scene"]]
         g = GraspSet(np.array([c["t"]]), np.array([c["R"]]), np.array([c["width"]]), np.array([c["depth"]]),
                      np.array([c["confidence"]]), frame="world")
         g = g.transformed(invert_transform(scene["T_world_cam"][c["view"]]), "camera")
-        for k, kw in ALT_SCORES.items():
-            sc = grasp_scores(g, scene, c["view"], **kw)
+        for name in PROTOCOLS:
+            sc = grasp_scores(g, scene, c["view"], protocol=name)
             mu = float(sc["mu"][0])
-            c[f"mu_{k}"], c[f"bucket_{k}"] = mu, bucket_of(mu)
-            c[f"kind_{k}"] = "" if mu > 0 else ("collision" if sc["collision"][0] else "empty" if sc["empty"][0]
-                                                else "no_fc")
-
-
-def add_pads_scores(chosen: list[dict], scenes: int, views: int) -> None:
-    """Score stored trials with the evaluator's ``pads=True`` model where they lack it (older outputs)."""
-    from dyngrasp.evaluation.ap import grasp_scores
-    from dyngrasp.geometry import invert_transform
-    from dyngrasp.grasps import GraspSet
-    from envs.datasets import TestSet
-
-    ts = TestSet("seen", scenes=scenes, views=views)
-    for c in chosen:
-        if "mu_pads" in c:
-            continue
-        scene = ts[c["scene"]]
-        g = GraspSet(np.array([c["t"]]), np.array([c["R"]]), np.array([c["width"]]), np.array([c["depth"]]),
-                     np.array([c["confidence"]]), frame="world")
-        g = g.transformed(invert_transform(scene["T_world_cam"][c["view"]]), "camera")
-        sc = {pads: grasp_scores(g, scene, c["view"], pads=pads) for pads in (False, True)}
-        if float(sc[False]["mu"][0]) != c["mu"] or int(sc[False]["object"][0]) != c["object"]:
-            raise RuntimeError(f"stored grasp no longer scores the same (scene {c['scene']}, view {c['view']}): "
-                               "the test scenes changed")
-        mp = float(sc[True]["mu"][0])
-        c["mu_pads"], c["bucket_pads"] = mp, bucket_of(mp)
-        c["kind_pads"] = _kind(mp, c)
+            c[f"mu_{name}"], c[f"bucket_{name}"] = mu, bucket_of(mu)
+            c[f"kind_{name}"] = _kind(mu, bool(sc["collision"][0]), bool(sc["empty"][0]))
 
 
 def print_table(rows: list[dict[str, Any]]) -> str:
@@ -263,22 +245,18 @@ def print_table(rows: list[dict[str, Any]]) -> str:
     return text
 
 
-def plot(rows: list[dict[str, Any]], path: str, rows_panda: list[dict[str, Any]] | None = None,
-         label: str = "graspnetAPI's collision model (default)") -> None:
-    """Bars of physical success per bucket with Wilson 95 % intervals: the score's buckets and, if given,
-    the collision_model='panda' buckets of the same trials next to them."""
+def plot(series: list[tuple[str, list[dict[str, Any]]]], path: str) -> None:
+    """Bars of physical success per bucket with Wilson 95 % intervals, one colour per (label, rows)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     labels = list(BUCKETS) + [f"-1 {k}" for k in FAIL_KINDS]
-    series = [(label, rows, "tab:blue")]
-    if rows_panda is not None:
-        series.append(("Panda hand collision model (experimental)", rows_panda, "tab:orange"))
+    colors = ("tab:blue", "tab:orange", "tab:green")
     fig, ax = plt.subplots(figsize=(8, 3.8))
     width = 0.8 / len(series)
-    for j, (name, rs, color) in enumerate(series):
+    for j, (name, rs) in enumerate(series):
         by = {r["bucket"]: r for r in rs}
         xs, p, err = [], [], [[], []]
         for k, lab in enumerate(labels):
@@ -291,7 +269,7 @@ def plot(rows: list[dict[str, Any]], path: str, rows_panda: list[dict[str, Any]]
             err[0].append(100 * (r["success"] - r["ci95"][0]))
             err[1].append(100 * (r["ci95"][1] - r["success"]))
             ax.text(x, 2, f"{r['n']}", ha="center", fontsize=7, color="white")
-        ax.bar(xs, p, width=width, yerr=err, capsize=3, color=color, label=name)
+        ax.bar(xs, p, width=width, yerr=err, capsize=3, color=colors[j % len(colors)], label=name)
     ax.axhline(80, ls="--", c="k", lw=0.8)
     ax.axhline(20, ls=":", c="k", lw=0.8)
     ax.set_xticks(range(len(labels)))
@@ -324,14 +302,13 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     ap.add_argument("--force-limit", type=float, default=20.0,
                     help="N: an approach contact above it fails the grasp as 'collision' (0 = off; default 20, "
                          "the Panda's collision reflex)")
-    ap.add_argument("--collision-model", default="graspnet", choices=["graspnet", "panda"],
-                    help="the evaluator's collision model the pool is scored and sampled by (default graspnet: the "
-                         "AP table's; panda: experimental)")
+    ap.add_argument("--protocol", default="panda", choices=["panda", "graspnet"],
+                    help="the evaluator protocol the pool is scored and sampled by (default panda, the AP table's)")
     ap.add_argument("--physics-hz", type=float, default=None, help="override the trial's physics rate")
     ap.add_argument("--solver-iterations", type=int, default=None, help="override the trial's solver iterations")
     ap.add_argument("--rescore", default=None, metavar="JSON",
-                    help="no new trials: re-tabulate the trials of an earlier --out file (adding the pads=True "
-                         "scores where missing) and write --out / --plot")
+                    help="no new trials: re-tabulate the trials of an earlier --out file with the current "
+                         "evaluator and write --out / --plot")
     ap.add_argument("--no-progress", action="store_true")
     args = ap.parse_args(argv)
     if args.rescore:
@@ -349,8 +326,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     progress = not args.no_progress
     key = {"detectors": args.detectors, "scenes": args.scenes, "views": args.views, "seed": args.seed,
            "testset": scene_fingerprint()}
-    if args.collision_model != "graspnet":
-        key["collision_model"] = args.collision_model
+    key["protocol"] = args.protocol
     pool = None
     if args.pool_cache and Path(args.pool_cache).exists():
         cached = json.loads(Path(args.pool_cache).read_text())
@@ -358,7 +334,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
             pool = cached["pool"]
             print(f"pool: loaded {args.pool_cache}", flush=True)
     if pool is None:
-        pool = collect_pool(args.detectors, args.scenes, args.views, args.seed, progress, args.collision_model)
+        pool = collect_pool(args.detectors, args.scenes, args.views, args.seed, progress, args.protocol)
         if args.pool_cache:
             Path(args.pool_cache).write_text(json.dumps({"key": key, "pool": pool}))
     counts = defaultdict(int)
@@ -379,38 +355,34 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
 
 
 def report(out: dict[str, Any], args: argparse.Namespace) -> dict[str, Any]:
-    """Print and store the tables of ``out["trials"]`` for both contact models; plot the default one."""
+    """Print and store the tables of ``out["trials"]`` by every protocol; plot them."""
+    from dyngrasp.evaluation.ap import PROTOCOLS
+
     chosen, detectors = out["trials"], out["args"]["detectors"]
     a = out["args"]
-    add_alt_scores(chosen, a["scenes"], a["views"])
-    rows = summarize(chosen, detectors)
-    rows_pads = summarize(chosen, detectors, "pads")
-    rows_e1 = summarize(chosen, detectors, "empty1")
-    rows_panda = summarize(chosen, detectors, "panda")
-    cm = out["args"].get("collision_model", "graspnet")
-    what = "default score (central-line contacts, graspnetAPI's model)" if cm == "graspnet" else \
-        f"score with collision_model={cm!r} (sampled by it)"
-    print(f"\nBuckets by the AP evaluator's {what}, {out['mode']}:\n")
-    table = print_table(rows)
-    print("\nThe same trials bucketed by eval_image(pads=True) (contacts on the finger pads):\n")
-    table_pads = print_table(rows_pads)
-    print("\nThe same trials bucketed with eval_image(empty_thresh=1) (empty only without any model point):\n")
-    table_e1 = print_table(rows_e1[:len(BUCKETS) + len(FAIL_KINDS)])
-    print("\nThe same trials bucketed with eval_image(collision_model='panda') (the Panda hand's finger and hand-body "
-          "boxes in the collision test):\n")
-    table_panda = print_table(rows_panda)
-    out.update(rows=rows, table=table, rows_pads=rows_pads, table_pads=table_pads, rows_empty1=rows_e1,
-               table_empty1=table_e1, rows_panda=rows_panda, table_panda=table_panda)
+    add_scores(chosen, a["scenes"], a["views"])
+    sampled = a.get("protocol", "graspnet")
+    out["tables"], series = {}, []
+    for name in sorted(PROTOCOLS, key=lambda k: k != sampled):
+        rows = summarize(chosen, detectors, name)
+        how = "sampled by it" if name == sampled and "rescored_from" not in out else "same trials"
+        print(f"\nBuckets by the AP evaluator's protocol {name!r} ({how}), {out['mode']}:\n")
+        out["tables"][name] = {"rows": rows, "table": print_table(rows)}
+        if name == sampled and out.get("pool_counts"):
+            pw = pool_weighted(rows, out["pool_counts"])
+            out["tables"][name]["minus1_pool_weighted"] = pw
+            if pw:
+                print("\n-1 bucket weighted by the pool's kinds (" + ", ".join(
+                    f"{k} {100 * w:.1f} %" for k, w in pw["weights"].items()) + f"): {100 * pw['success']:.1f} % "
+                      f"(95 % CI {100 * pw['ci95'][0]:.1f}-{100 * pw['ci95'][1]:.1f} %)")
+        series.append((f"protocol {name!r} ({how})", rows))
     Path(args.out).write_text(json.dumps(out, indent=1))
-    plot(rows, args.plot or str(Path(args.out).with_suffix(".png")), rows_panda if cm == "graspnet" else None,
-         "graspnetAPI's collision model (default)" if cm == "graspnet" else f"collision_model={cm!r}")
+    plot(series, args.plot or str(Path(args.out).with_suffix(".png")))
     return out
 
 
 def rescore(args: argparse.Namespace) -> dict[str, Any]:
     out = json.loads(Path(args.rescore).read_text())
-    a = out["args"]
-    add_pads_scores(out["trials"], a["scenes"], a["views"])
     out["rescored_from"] = args.rescore
     return report(out, args)
 

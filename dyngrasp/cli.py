@@ -157,6 +157,9 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--backend", default=None, help="rngnet: eager | bf16 | torchscript | torchscript-bf16")
     ap.add_argument("--depth-noise", type=float, default=0.0, help="Gaussian depth noise sigma (m) added to the "
                     "test images (robustness)")
+    ap.add_argument("--protocol", default="panda", choices=["panda", "graspnet"],
+                    help="how grasps are judged: panda (default; the simulated Panda hand, its flat pads) or graspnet "
+                         "(graspnetAPI's evaluation gripper and central-line contacts)")
     from .cli_rngnet import add_parsers
 
     add_parsers(sub, _positive_int)
@@ -228,7 +231,8 @@ def format_ap(res: dict[str, Any]) -> str:
     for r in rows + [res]:
         lines.append(f"{res['detector']:<10} {r['split']:<8} {r['scenes']:>6} {r['images']:>6} {r['AP']:>6.2f} "
                      f"{r['AP0.8']:>6.2f} {r['AP0.4']:>6.2f}")
-    lines.append(f"wall time {res['wall_time_s']:.1f} s (detector {res['detect_time_s']:.1f} s)")
+    lines.append(f"protocol {res.get('protocol', 'panda')}; wall time {res['wall_time_s']:.1f} s "
+                 f"(detector {res['detect_time_s']:.1f} s)")
     return "\n".join(lines)
 
 
@@ -249,7 +253,7 @@ def _eval_ap(args: argparse.Namespace) -> int:
             raise BenchError(f"--depth-noise must be >= 0, got {args.depth_noise}")
         det = make_detector(args.detector, seed=args.seed, options=opts)
         res = eval_split(det, args.split, scenes=args.scenes, progress=not args.no_progress,
-                         depth_noise=args.depth_noise)
+                         depth_noise=args.depth_noise, protocol=args.protocol)
     res["detector"] = args.detector
     if args.split == "all":
         res["per_split"] = []

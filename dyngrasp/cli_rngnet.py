@@ -46,6 +46,8 @@ def add_parsers(sub: Any, positive_int: Any) -> None:
     t.add_argument("--ablation", default="none",
                    choices=["none", "no-norm", "fixed-size", "no-scale-aug", "no-gate", "depth-only"])
     t.add_argument("--seed", type=int, default=0)
+    t.add_argument("--threads", type=positive_int, default=2,
+                   help="torch threads (default 2; use 1 when other jobs share the CPU: waiting threads spin)")
     t.add_argument("--resume", action="store_true", help="continue from OUT/last.pt")
     t.add_argument("--no-progress", action="store_true")
     x = sub.add_parser("detect", help="run RNGNet on your own RGB-D images; writes grasps JSON and an overlay PNG")
@@ -104,7 +106,7 @@ def train_cmd(args: argparse.Namespace) -> int:
     sampler, model = _sampler_for(args.ablation, args.patch_size)
     cfg = TrainConfig(args.data, args.out, steps=args.steps, images=args.images, per_image=args.per_image,
                       lr=args.lr, seed=args.seed, bf16=args.bf16, max_minutes=args.max_minutes, model=model,
-                      sampler=sampler)
+                      sampler=sampler, threads=args.threads)
     res = train(cfg, resume=args.resume, progress=not args.no_progress)
     print(f"train  {res['steps']} steps, {res['patches']} patches in {res['wall_s'] / 60:.1f} min "
           f"({res['patches_per_s']:.1f} patches/s); wrote {res['out_dir']}/model.pt")

@@ -51,8 +51,9 @@ def _grasps(points_world, width: float, scores=None, depth: float = 0.02, R_worl
 GOOD = [0.5, 0.0, 0.05]  # t; fingertips 2 cm lower (z = 0.03), fingers z in (0.03, 0.07), outside |y| = 0.03
 
 
-def test_box_grasp_across_parallel_faces_passes_at_lowest_mu():
-    acc, det = eval_image(_grasps(GOOD, 0.06), _scene(), 0, return_details=True)
+@pytest.mark.parametrize("protocol", ["panda", "graspnet"])
+def test_box_grasp_across_parallel_faces_passes_at_lowest_mu(protocol):
+    acc, det = eval_image(_grasps(GOOD, 0.06), _scene(), 0, return_details=True, protocol=protocol)
     assert acc.shape == (TOP_K, len(MU_LIST))
     assert acc[0, 0] == 1.0  # P@1 at mu = 0.2
     assert (acc[0] == 1.0).all()
@@ -65,8 +66,9 @@ def test_box_grasp_across_parallel_faces_passes_at_lowest_mu():
     ("in_table", [0.5, 0.0, 0.01], 0.06, "collision"),  # fingers reach z = -0.01, into the table slab
     ("above", [0.5, 0.0, 0.12], 0.06, "empty"),  # fingertips 5 cm above the box
 ])
-def test_failures_score_zero(name, point, width, why):
-    acc, det = eval_image(_grasps(point, width), _scene(), 0, return_details=True)
+@pytest.mark.parametrize("protocol", ["panda", "graspnet"])
+def test_failures_score_zero(name, point, width, why, protocol):
+    acc, det = eval_image(_grasps(point, width), _scene(), 0, return_details=True, protocol=protocol)
     assert np.array_equal(acc, np.zeros((TOP_K, len(MU_LIST)))), name
     assert det["mu"].tolist() == [-1.0]
     assert det[why][0], f"{name}: expected {why}"

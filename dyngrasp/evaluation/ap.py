@@ -7,13 +7,24 @@ per image, on camera-frame grasps:
 3. assign each grasp to the object owning the nearest model point (mesh surface samples,
    voxel-downsampled at 8 mm, posed into the camera frame);
 4. keep the top 10 per object, then every kept grasp scoring at least the 50th best score;
-5. point-box collision / empty test of the evaluation gripper (height 0.02, finger width
-   0.01, palm 0.02 behind ``t``) against all model points plus a 1 x 1 x 0.05 m table slab
-   below the table plane, cropped to the object's box +- 5 cm; fewer than 10 points in the
-   closing region = empty; collision or empty scores -1;
-6. force closure by :func:`dyngrasp.labels.antipodal.antipodal_scores` in the object frame
-   (closing line through the fingertips ``t + depth x``, opening = the grasp's width):
-   the smallest passing mu of {0.2, ..., 1.2}, else -1;
+5-6. judge each grasp by the *protocol* (:class:`Protocol`), -1 for any failure:
+
+   ``"panda"`` (the default): the Franka hand that the environments simulate. Collision: a model point
+   of any object inside the hand's finger or hand-body boxes (:func:`panda_box_test`, opening capped at
+   0.08 m), or a box corner more than 3 mm below the table top. Contacts: the flat-pad model of
+   :mod:`dyngrasp.labels.pad_contacts` (first touch anywhere on each pad, the pad normal as the contact
+   normal; a jaw that touches nothing is empty). It agrees with PyBullet trials of the same grasps
+   (``benchmarks/physics_agreement.py``, BENCHMARKS.md).
+
+   ``"graspnet"``: graspnetAPI's as published. Point-box collision / empty test of its evaluation
+   gripper (height 0.02, finger width 0.01, palm 0.02 behind ``t``) against all model points plus a
+   1 x 1 x 0.05 m table slab below the table plane, cropped to the object's box +- 5 cm; fewer than 10
+   points in the closing region = empty. Force closure by
+   :func:`dyngrasp.labels.antipodal.antipodal_scores` in the object frame (closing line through the
+   fingertips ``t + depth x``, opening = the grasp's width, face normals at the line's hits).
+
+   Either way the score is the smallest mu of {0.2, ..., 1.2} at which the two contacts are in force
+   closure (Nguyen), else -1;
 7. sort by confidence; P@k(mu) = #{top-k with 0 < score <= mu} / k for k = 1..50 (missing
    grasps count as failures).
 
@@ -45,6 +56,7 @@ from ..grippers import GRASPNET_EVAL
 __all__ = [
     "MU_LIST", "TOP_K", "eval_image", "grasp_scores", "eval_scene", "eval_split", "precision_at_k", "gripper_box_test",
     "model_points", "table_points", "summarize_accuracy", "make_detector", "DETECTORS", "panda_box_test",
+    "Protocol", "PROTOCOLS", "PANDA_PROTOCOL", "GRASPNET_PROTOCOL", "get_protocol",
 ]
 
 MU_LIST = (0.2, 0.4, 0.6, 0.8, 1.0, 1.2)  # friction coefficients, columns of the accuracy array
@@ -54,6 +66,7 @@ MAX_WIDTH = 0.10  # m, widths are clipped to [0, MAX_WIDTH]
 NMS_TRANSLATION = 0.03  # m
 NMS_ROTATION = np.deg2rad(30.0)  # rad
 VOXEL = 0.008  # m, model point voxel size
+PANDA_TABLE_SINK = 0.003  # m, Panda box corners this far below the table top still pass (the hulls are rounded)
 EMPTY_THRESH = 10  # points in the closing region
 OUTLIER = 0.05  # m, scene crop margin around each object's box
 GRIPPER_HEIGHT = 0.02  # m (evaluation gripper, hard-coded in graspnetAPI)
@@ -180,47 +193,145 @@ PANDA_HAND_HALF_WIDTH = 0.104  # m
 PANDA_MAX_WIDTH = 0.08  # m
 PANDA_OUTLIER = 0.15  # m, scene crop margin for the Panda model (the hand is 20 cm wide)
 COLLISION_MODELS = ("graspnet", "panda")
+CONTACT_MODELS = ("pad", "line", "line_pads")
+
+
+@dataclass(frozen=True)
+class Protocol:
+    """How a grasp is judged (steps 5-6 of the module docstring).
+
+    ``collision_model``: ``"panda"`` (the Panda hand's finger and hand-body boxes, :func:`panda_box_test`,
+    scene crop +- 15 cm) or ``"graspnet"`` (graspnetAPI's small evaluation gripper, :func:`gripper_box_test`).
+    ``contact_model``: ``"pad"`` (flat finger pads, :mod:`dyngrasp.labels.pad_contacts`: a jaw that touches
+    nothing is empty), ``"line"`` (graspnetAPI's central line) or ``"line_pads"`` (central line plus pad and
+    palm checks, the label generator's model). ``empty_thresh``: a grasp with fewer model points in
+    graspnetAPI's closing region is empty (graspnetAPI: 10; 0 = no point-count rule)."""
+
+    name: str
+    collision_model: str
+    contact_model: str
+    empty_thresh: int
+
+    def __post_init__(self) -> None:
+        if self.collision_model not in COLLISION_MODELS:
+            raise ValueError(f"unknown collision_model {self.collision_model!r}; expected one of {COLLISION_MODELS}")
+        if self.contact_model not in CONTACT_MODELS:
+            raise ValueError(f"unknown contact_model {self.contact_model!r}; expected one of {CONTACT_MODELS}")
+        if self.empty_thresh < 0:
+            raise ValueError(f"empty_thresh must be >= 0, got {self.empty_thresh}")
+
+
+#: The default: the Panda that the environments simulate (agrees with physics, BENCHMARKS.md).
+PANDA_PROTOCOL = Protocol("panda", "panda", "pad", 0)
+#: graspnetAPI's protocol as published (its evaluation gripper and central-line contacts).
+GRASPNET_PROTOCOL = Protocol("graspnet", "graspnet", "line", EMPTY_THRESH)
+PROTOCOLS = {p.name: p for p in (PANDA_PROTOCOL, GRASPNET_PROTOCOL)}
+
+
+def get_protocol(protocol: str | Protocol) -> Protocol:
+    """A :class:`Protocol` by name (``panda``, ``graspnet``) or itself."""
+    if isinstance(protocol, Protocol):
+        return protocol
+    if protocol not in PROTOCOLS:
+        raise ValueError(f"unknown protocol {protocol!r}; expected one of {', '.join(PROTOCOLS)}")
+    return PROTOCOLS[protocol]
 
 
 def panda_box_test(points: np.ndarray, translations: np.ndarray, rotations: np.ndarray, widths: np.ndarray,
-                   depths: np.ndarray, chunk: int = 4_000_000) -> np.ndarray:
+                   depths: np.ndarray, table: tuple[np.ndarray, np.ndarray] | None = None,
+                   sink: float = PANDA_TABLE_SINK, chunk: int = 4_000_000) -> np.ndarray:
     """Collision (N,) bool of N grasps with the Panda hand (:data:`PANDA_FINGER`, :data:`PANDA_HAND`)
     against points (P, 3), same frame: any point inside a finger box (opening ``min(w, 0.08)``) or a
-    hand-body box. An experimental alternative to graspnetAPI's small evaluation gripper, see
-    ``benchmarks/physics_agreement.py``."""
+    hand-body box, or, with ``table`` = (a point on the table top, its upward unit normal), any box corner
+    more than ``sink`` below the table top (exact, where graspnetAPI's table points lie 8 mm apart). The
+    boxes circumscribe the hand's rounded hulls: fingertips that the boxes sink 1-3 mm into the table
+    touch it in PyBullet without a collision (``benchmarks/physics_agreement.py``)."""
     points = np.asarray(points, dtype=float).reshape(-1, 3)
     n = len(translations)
     collision = np.zeros(n, dtype=bool)
-    if n == 0 or len(points) == 0:
+    if n == 0:
         return collision
     L, H, T = PANDA_FINGER
+    w_all = np.minimum(np.asarray(widths, dtype=float), PANDA_MAX_WIDTH) / 2.0
+    d_all = np.asarray(depths, dtype=float)
+    if table is not None:  # exact: the boxes' corners against the plane
+        p0, up = np.asarray(table[0], dtype=float), np.asarray(table[1], dtype=float)
+        sx, sy, sz = np.meshgrid([0, 1], [0, 1], [-1, 1], indexing="ij")
+        sx, sy, sz = sx.ravel(), sy.ravel(), sz.ravel()
+        boxes = [(d_all - L, d_all, w_all, w_all + T, H / 2), (d_all - L, d_all, -w_all - T, -w_all, H / 2)]
+        boxes += [(d_all - hi, d_all - lo, np.full(n, -PANDA_HAND_HALF_WIDTH), np.full(n, PANDA_HAND_HALF_WIDTH),
+                   h / 2) for lo, hi, h in PANDA_HAND]
+        for x0, x1, y0, y1, hz in boxes:
+            local = np.stack([np.where(sx[None] == 0, x0[:, None], x1[:, None]),
+                              np.where(sy[None] == 0, y0[:, None], y1[:, None]),
+                              np.broadcast_to(sz[None] * hz, (n, len(sz)))], axis=-1)  # (N, 8, 3)
+            world = np.einsum("nij,nkj->nki", rotations, local) + translations[:, None]
+            collision |= ((world - p0) @ up < -sink).any(axis=1)
+    if len(points) == 0:
+        return collision
     step = max(1, chunk // max(len(points), 1))
     for s in range(0, n, step):
         t, R = translations[s:s + step], rotations[s:s + step]
-        w = np.minimum(widths[s:s + step, None], PANDA_MAX_WIDTH) / 2.0
-        d = depths[s:s + step, None]
+        w, d = w_all[s:s + step, None], d_all[s:s + step, None]
         local = np.einsum("npk,nkj->npj", points[None] - t[:, None], R)
         back = d - local[..., 0]  # distance behind the fingertips
         y, z = np.abs(local[..., 1]), np.abs(local[..., 2])
         hit = (back > 0) & (back < L) & (z < H / 2) & (y > w) & (y < w + T)
         for lo, hi, h in PANDA_HAND:
             hit |= (back > lo) & (back < hi) & (z < h / 2) & (y < PANDA_HAND_HALF_WIDTH)
-        collision[s:s + step] = hit.any(axis=1)
+        collision[s:s + step] |= hit.any(axis=1)
     return collision
 
 
-def _collision_and_empty(g: GraspSet, obj_pts: np.ndarray, scene_pts: np.ndarray, empty_thresh: int,
-                         collision_model: str) -> tuple[np.ndarray, np.ndarray]:
-    """(collision, empty) (N,) bool of grasps ``g`` assigned to the object with model points ``obj_pts``,
-    against ``scene_pts`` (all objects and the table, same frame), cropped around the object."""
-    lo, hi = obj_pts.min(axis=0) - OUTLIER, obj_pts.max(axis=0) + OUTLIER
-    crop = scene_pts[((scene_pts > lo) & (scene_pts < hi)).all(axis=1)]
-    col, inner = gripper_box_test(crop, g.translations, g.rotations, g.widths, g.depths)
-    if collision_model == "panda":
+def _scene_geometry(scene: dict[str, Any], view: int, models: list[_Model]) -> dict[str, Any]:
+    """Camera-frame geometry of one image: ``T_cam_obj`` per object, model ``points`` per object,
+    ``scene_points`` (all objects and graspnetAPI's table slab), ``object_points`` (all objects) and
+    ``table_plane`` (a point on the table top and its upward normal)."""
+    T_cam_world = invert_transform(scene["T_world_cam"][view])
+    T_cam_obj = [T_cam_world @ T for T in scene["T_world_obj"]]
+    pts = [transform_points(T, m.points) for T, m in zip(T_cam_obj, models)]
+    T_cam_table = T_cam_world @ np.asarray(scene.get("T_world_table", np.eye(4)))
+    return {"T_cam_obj": T_cam_obj, "points": pts,
+            "scene_points": np.concatenate(pts + [transform_points(T_cam_table, table_points())]),
+            "object_points": np.concatenate(pts),
+            "table_plane": (T_cam_table[:3, 3], T_cam_table[:3, 2])}
+
+
+def _judge(g: GraspSet, i: int, geo: dict[str, Any], caster: Any, T_obj_cam: np.ndarray,
+           protocol: Protocol) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(collision, empty, mu) (N,) of camera-frame grasps ``g`` assigned to object ``i`` (mesh ``caster``),
+    under ``protocol``, with the scene geometry ``geo`` of :func:`_scene_geometry`; mu = -1 for every
+    failure."""
+    from ..labels.antipodal import antipodal_scores
+    from ..labels.pad_contacts import PANDA_PAD, pad_scores
+
+    obj_pts = geo["points"][i]
+    if protocol.collision_model == "panda":
         lo, hi = obj_pts.min(axis=0) - PANDA_OUTLIER, obj_pts.max(axis=0) + PANDA_OUTLIER
-        wide = scene_pts[((scene_pts > lo) & (scene_pts < hi)).all(axis=1)]
-        col = panda_box_test(wide, g.translations, g.rotations, g.widths, g.depths)
-    return col, inner < empty_thresh
+        objs = geo["object_points"]
+        wide = objs[((objs > lo) & (objs < hi)).all(axis=1)]
+        col = panda_box_test(wide, g.translations, g.rotations, g.widths, g.depths, table=geo["table_plane"])
+    empty = np.zeros(len(g), dtype=bool)
+    if protocol.collision_model == "graspnet" or protocol.empty_thresh > 0:
+        lo, hi = obj_pts.min(axis=0) - OUTLIER, obj_pts.max(axis=0) + OUTLIER
+        scene_pts = geo["scene_points"]
+        crop = scene_pts[((scene_pts > lo) & (scene_pts < hi)).all(axis=1)]
+        col_g, inner = gripper_box_test(crop, g.translations, g.rotations, g.widths, g.depths)
+        if protocol.collision_model == "graspnet":
+            col = col_g
+        empty = inner < protocol.empty_thresh
+    mu = np.full(len(g), -1.0)
+    ok = np.nonzero(~(col | empty))[0]
+    if len(ok):
+        g_obj = g[ok].transformed(T_obj_cam, "object")
+        if protocol.contact_model == "pad":
+            res = pad_scores(caster, g_obj, PANDA_PAD, MU_LIST)
+            col[ok] |= res.collision
+            empty[ok] |= ~res.valid & ~res.collision
+        else:
+            res = antipodal_scores(caster, g_obj, GRASPNET_EVAL, MU_LIST, pads=protocol.contact_model == "line_pads")
+        mu[ok] = res.mu
+    return col, empty, mu
 
 
 # ---------------------------------------------------------------------- precision
@@ -239,23 +350,19 @@ def precision_at_k(scores: np.ndarray, mus: Sequence[float] = MU_LIST, top_k: in
 
 
 # ---------------------------------------------------------------------- per image
-def eval_image(grasps: GraspSet, scene: dict[str, Any], view: int, *, pads: bool = False,
-               return_details: bool = False, empty_thresh: int = EMPTY_THRESH, collision_model: str = "graspnet"):
+def eval_image(grasps: GraspSet, scene: dict[str, Any], view: int, *, protocol: str | Protocol = "panda",
+               return_details: bool = False):
     """Accuracy array (50, 6) (k = 1..50 by mu in ``MU_LIST``, fractions) of camera-frame ``grasps``
     on image ``view`` of ``scene`` (a dict from :func:`envs.datasets.build_test_scene`).
 
-    ``pads=True`` also checks the finger pads and palm against the mesh in the force-closure step
-    (stricter than graspnetAPI's central-line contact model). ``empty_thresh``: a grasp with fewer
-    model points in its closing region is empty (graspnetAPI: 10; an experimental option, see
-    ``benchmarks/physics_agreement.py``: on our 3-10 cm objects at 8 mm voxels real fingertip grasps
-    have 4-9). ``collision_model="panda"`` (experimental) replaces the evaluation gripper's finger and
-    palm boxes in the collision test by the Panda hand's (:func:`panda_box_test`, scene crop +- 15 cm);
-    the empty test is unchanged. With ``return_details`` also returns
+    ``protocol`` (:class:`Protocol` or a name of :data:`PROTOCOLS`) says how steps 5-6 judge a grasp:
+    ``"panda"`` (default; the simulated Panda hand and its flat pads, which agrees with physics,
+    ``benchmarks/physics_agreement.py``) or ``"graspnet"`` (graspnetAPI's as published). With
+    ``return_details`` also returns
     a dict with the evaluated grasps (``grasps``, camera frame, by descending confidence), their
     ``object`` index, ``collision``, ``empty`` and ``mu`` (-1 = failure).
     """
-    if collision_model not in COLLISION_MODELS:
-        raise ValueError(f"unknown collision_model {collision_model!r}; expected one of {COLLISION_MODELS}")
+    protocol = get_protocol(protocol)
     acc = np.zeros((TOP_K, len(MU_LIST)))
     details: dict[str, Any] = {"grasps": GraspSet.empty("camera"), "object": np.zeros(0, int),
                                "collision": np.zeros(0, bool), "empty": np.zeros(0, bool), "mu": np.zeros(0)}
@@ -269,9 +376,8 @@ def eval_image(grasps: GraspSet, scene: dict[str, Any], view: int, *, pads: bool
                  grasps.scores, grasps.object_ids, "camera", grasps.heights)
     g = g.nms(NMS_TRANSLATION, NMS_ROTATION)
     # 3. nearest model point
-    T_cam_world = invert_transform(scene["T_world_cam"][view])
-    T_cam_obj = [T_cam_world @ T for T in scene["T_world_obj"]]
-    pts = [transform_points(T, m.points) for T, m in zip(T_cam_obj, models)]
+    geo = _scene_geometry(scene, view, models)
+    pts = geo["points"]
     owner = np.concatenate([np.full(len(p), i) for i, p in enumerate(pts)])
     _, nearest = cKDTree(np.concatenate(pts)).query(g.translations)
     obj_of = owner[nearest]
@@ -285,21 +391,12 @@ def eval_image(grasps: GraspSet, scene: dict[str, Any], view: int, *, pads: bool
     min_score = ranked[min(TOP_K, len(ranked)) - 1]
     per_obj = [idx[g.scores[idx] >= min_score] for idx in per_obj]
     # 5-6. collision/empty on the scene points, force closure on the object mesh
-    T_cam_table = T_cam_world @ np.asarray(scene.get("T_world_table", np.eye(4)))
-    scene_pts = np.concatenate(pts + [transform_points(T_cam_table, table_points())])
-    from ..labels.antipodal import antipodal_scores
-
     sel, mu, col_all, emp_all = [], [], [], []
     for i, idx in enumerate(per_obj):
         if len(idx) == 0:
             continue
-        gi = g[idx]
-        col, empty = _collision_and_empty(gi, pts[i], scene_pts, empty_thresh, collision_model)
-        score = np.full(len(idx), -1.0)
-        ok = ~(col | empty)
-        if ok.any():
-            g_obj = gi[np.nonzero(ok)[0]].transformed(invert_transform(T_cam_obj[i]), "object")
-            score[ok] = antipodal_scores(models[i].caster, g_obj, GRASPNET_EVAL, MU_LIST, pads=pads).mu
+        col, empty, score = _judge(g[idx], i, geo, models[i].caster, invert_transform(geo["T_cam_obj"][i]),
+                                   protocol)
         sel.append(idx)
         mu.append(score)
         col_all.append(col)
@@ -316,16 +413,15 @@ def eval_image(grasps: GraspSet, scene: dict[str, Any], view: int, *, pads: bool
     return acc
 
 
-def grasp_scores(grasps: GraspSet, scene: dict[str, Any], view: int, *, pads: bool = False,
-                 empty_thresh: int = EMPTY_THRESH, collision_model: str = "graspnet") -> dict[str, np.ndarray]:
+def grasp_scores(grasps: GraspSet, scene: dict[str, Any], view: int, *,
+                 protocol: str | Protocol = "panda") -> dict[str, np.ndarray]:
     """Per-grasp scores of camera-frame ``grasps`` on image ``view`` of ``scene``, in input order: the
     steps of :func:`eval_image` that act on one grasp (width clip, nearest-model-point object, collision
     and empty test, force closure) without NMS or the top-k cut. Returns ``object`` (N,) int,
     ``collision`` and ``empty`` (N,) bool and ``mu`` (N,) (the smallest passing mu of ``MU_LIST``, -1 =
     failure). On the grasps ``eval_image(..., return_details=True)`` returns it gives the same values
-    (with the same ``pads``, ``empty_thresh`` and ``collision_model``)."""
-    if collision_model not in COLLISION_MODELS:
-        raise ValueError(f"unknown collision_model {collision_model!r}; expected one of {COLLISION_MODELS}")
+    (with the same ``protocol``)."""
+    protocol = get_protocol(protocol)
     n = len(grasps)
     out = {"object": np.full(n, -1, dtype=np.int64), "collision": np.zeros(n, bool), "empty": np.zeros(n, bool),
            "mu": np.full(n, -1.0)}
@@ -336,25 +432,15 @@ def grasp_scores(grasps: GraspSet, scene: dict[str, Any], view: int, *, pads: bo
         raise ValueError(f"grasp_scores needs camera-frame grasps, got frame={grasps.frame!r}")
     g = GraspSet(grasps.translations, grasps.rotations, np.clip(grasps.widths, 0.0, MAX_WIDTH), grasps.depths,
                  grasps.scores, grasps.object_ids, "camera", grasps.heights)
-    T_cam_world = invert_transform(scene["T_world_cam"][view])
-    T_cam_obj = [T_cam_world @ T for T in scene["T_world_obj"]]
-    pts = [transform_points(T, m.points) for T, m in zip(T_cam_obj, models)]
+    geo = _scene_geometry(scene, view, models)
+    pts = geo["points"]
     owner = np.concatenate([np.full(len(p), i) for i, p in enumerate(pts)])
     _, nearest = cKDTree(np.concatenate(pts)).query(g.translations)
     out["object"] = owner[nearest]
-    T_cam_table = T_cam_world @ np.asarray(scene.get("T_world_table", np.eye(4)))
-    scene_pts = np.concatenate(pts + [transform_points(T_cam_table, table_points())])
-    from ..labels.antipodal import antipodal_scores
-
     for i in np.unique(out["object"]):
         idx = np.nonzero(out["object"] == i)[0]
-        gi = g[idx]
-        col, empty = _collision_and_empty(gi, pts[i], scene_pts, empty_thresh, collision_model)
-        ok = ~(col | empty)
-        out["collision"][idx], out["empty"][idx] = col, empty
-        if ok.any():
-            g_obj = gi[np.nonzero(ok)[0]].transformed(invert_transform(T_cam_obj[i]), "object")
-            out["mu"][idx[ok]] = antipodal_scores(models[i].caster, g_obj, GRASPNET_EVAL, MU_LIST, pads=pads).mu
+        out["collision"][idx], out["empty"][idx], out["mu"][idx] = _judge(
+            g[idx], i, geo, models[i].caster, invert_transform(geo["T_cam_obj"][i]), protocol)
     return out
 
 
@@ -386,7 +472,7 @@ def noisy_frame(frame: RGBDFrame, sigma: float, seed: int) -> RGBDFrame:
 
 
 def eval_scene(detector: Any, scene: dict[str, Any], views: Sequence[int] | None = None,
-               pads: bool = False, depth_noise: float = 0.0) -> tuple[np.ndarray, float]:
+               protocol: str | Protocol = "panda", depth_noise: float = 0.0) -> tuple[np.ndarray, float]:
     """Accuracy arrays (V, 50, 6) of ``detector`` on the views of one scene and the seconds spent in ``detect``.
 
     A detector with ``set_scene`` (the oracle) is given the scene's ground-truth object poses
@@ -403,7 +489,7 @@ def eval_scene(detector: Any, scene: dict[str, Any], views: Sequence[int] | None
         t_det += time.perf_counter() - t0
         if grasps.frame != "camera":
             raise ValueError(f"{type(detector).__name__}.detect returned frame={grasps.frame!r}; expected 'camera'")
-        out.append(eval_image(grasps, scene, v, pads=pads))
+        out.append(eval_image(grasps, scene, v, protocol=protocol))
     return np.stack(out) if out else np.zeros((0, TOP_K, len(MU_LIST))), t_det
 
 
@@ -435,7 +521,7 @@ def make_detector(name: str, seed: int = 0, options: dict[str, Any] | None = Non
 
 
 def eval_split(detector: Any, split: str, scenes: int = 30, *, views: int = 4, root: str | None = None,
-               width: int = 640, height: int = 360, pads: bool = False, progress: bool = True,
+               width: int = 640, height: int = 360, protocol: str | Protocol = "panda", progress: bool = True,
                depth_noise: float = 0.0) -> dict[str, Any]:
     """GraspNet-style AP of ``detector`` (an object with ``detect`` or a name, see :func:`make_detector`)
     on the first ``scenes`` test scenes of ``split`` (``seen``/``similar``/``novel``, or ``all`` = the
@@ -452,6 +538,7 @@ def eval_split(detector: Any, split: str, scenes: int = 30, *, views: int = 4, r
         raise ValueError(f"unknown split {split!r}; expected one of {', '.join(TEST_SPLITS)}, all")
     name = detector if isinstance(detector, str) else getattr(detector, "name", type(detector).__name__)
     det = make_detector(detector) if isinstance(detector, str) else detector
+    protocol = get_protocol(protocol)
     splits = TEST_SPLITS if split == "all" else (split,)
     jobs = [(s, i) for s in splits for i in range(scenes)]
     sets = {s: TestSet(s, root=root, scenes=scenes, views=views, width=width, height=height) for s in splits}
@@ -461,7 +548,7 @@ def eval_split(detector: Any, split: str, scenes: int = 30, *, views: int = 4, r
                dynamic_ncols=True)
     for s, i in bar:
         scene = sets[s][i]
-        acc, td = eval_scene(det, scene, pads=pads, depth_noise=depth_noise)
+        acc, td = eval_scene(det, scene, protocol=protocol, depth_noise=depth_noise)
         t_det += td
         accs.append(acc)
         summ = summarize_accuracy(acc)
@@ -472,6 +559,6 @@ def eval_split(detector: Any, split: str, scenes: int = 30, *, views: int = 4, r
     summ = summarize_accuracy(allacc)
     return {"detector": name, "split": split, "scenes": len(jobs), "images": int(len(allacc)),
             "AP": summ["AP"], "AP0.8": summ["AP0.8"], "AP0.4": summ["AP0.4"], "AP_mu": summ["AP_mu"],
-            "views": views, "resolution": [width, height], "pads": pads, "depth_noise": depth_noise,
+            "views": views, "resolution": [width, height], "protocol": protocol.name, "depth_noise": depth_noise,
             "testset": {s: sets[s].fingerprint for s in splits}, "per_scene": per_scene,
             "wall_time_s": time.perf_counter() - t0, "detect_time_s": t_det}
