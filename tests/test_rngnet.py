@@ -301,6 +301,33 @@ def test_voxel_filter_and_box_test_match_the_heuristic_detector():
     assert 0 < col.sum() < n
 
 
+def test_box_free_matches_box_test():
+    """decode.box_free (two passes, dual-tree pairs, height-slab prefilter) == ~col & (inner > k) of box_test."""
+    from scipy.spatial import cKDTree
+
+    from dyngrasp.detection.heuristic import box_test
+    from dyngrasp.rngnet.decode import box_free
+    from dyngrasp.rngnet.patches import strided_points, voxel_down
+
+    rng = np.random.default_rng(1)
+    d, _ = _scene()
+    cloud = voxel_down(strided_points(d, K), 0.004)
+    n = 400
+    t = cloud[rng.integers(len(cloud), size=n)] + rng.normal(0, 0.02, (n, 3))
+    t[::2] = [-0.034, -0.017, 0.655] + rng.normal(0, [0.005, 0.005, 0.01], (n // 2, 3))  # over the box top
+    R = rngnet_rotation(rng.uniform(-1.5, 1.5, n), rng.uniform(-0.3, 0.3, n), rng.uniform(-0.3, 0.3, n))
+    w = rng.uniform(0.05, 0.08, n)
+    tree = cKDTree(cloud)
+    sums = []
+    for margin, k in ((0.0, 2), (0.002, 0), (0.0, 20)):
+        col, inner = box_test(tree, cloud, t, R, w, 0.02, PANDA, margin, dtype=np.float32)
+        free = box_free(cloud, t, R, w, 0.02, PANDA, margin, k)
+        np.testing.assert_array_equal(free, ~col & (inner > k))
+        sums.append(int(free.sum()))
+    assert 0 < sums[0] < n
+    assert not box_free(np.zeros((0, 3)), t, R, w, 0.02, PANDA).any()
+
+
 def test_grasp_nms_matches_the_greedy_reference():
     from dyngrasp.grasps import grasp_nms
 

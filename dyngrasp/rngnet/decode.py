@@ -12,13 +12,12 @@ import numpy as np
 import torch
 from scipy.spatial import cKDTree
 
-from ..detection.heuristic import box_test
 from ..grasps import GraspSet
 from ..grippers import GripperSpec
 from .anchors import THETA_BINS
 from .patches import voxel_down
 
-__all__ = ["decode", "collision_free"]
+__all__ = ["decode", "collision_free", "box_free"]
 
 MAX_GAMMA = np.pi / 3  # anchors with |gamma| >= 60 degrees are dropped, as in the reference decoder
 _STEP = np.pi / THETA_BINS
@@ -88,7 +87,13 @@ def collision_free(grasps: GraspSet, points: np.ndarray, gripper: GripperSpec, v
                    min_inner: int = 2, margin: float = 0.0) -> np.ndarray:
     """(N,) True for grasps whose fingers and palm hold no observed point and whose closing region holds more
     than ``min_inner`` points (points: the observed cloud, camera frame, m; voxel-filtered at ``voxel`` here,
-    or already filtered when ``voxel`` is 0). ``margin``: see :func:`box_test` (0 for clean depth)."""
+    or already filtered when ``voxel`` is 0). ``margin``: see :func:`box_test` (0 for clean depth).
+
+    The same answer as ``box_test(..., dtype=np.float32)`` (the same float32 pair arithmetic on every point that
+    can lie in a box), but cheaper: the collision test first runs on every ``_SUBSAMPLE``-th point, which
+    already finds most colliding grasps (a surface through a finger or the palm leaves many points there), and
+    only the grasps still free are tested against the other points; neighbour pairs come as arrays from one
+    dual-tree query per pass (no Python lists) and the boxes are tested only on the pairs inside the height slab."""
     if len(grasps) == 0:
         return np.zeros(0, dtype=bool)
     cloud = np.asarray(points, dtype=float).reshape(-1, 3)
@@ -96,7 +101,82 @@ def collision_free(grasps: GraspSet, points: np.ndarray, gripper: GripperSpec, v
         cloud = voxel_down(cloud, voxel)
     if len(cloud) == 0:
         return np.zeros(len(grasps), dtype=bool)
-    tree = cKDTree(cloud, balanced_tree=False, compact_nodes=False)
-    col, inner = box_test(tree, cloud, grasps.translations, grasps.rotations, grasps.widths,
-                          float(np.mean(grasps.depths)), gripper, margin, dtype=np.float32)
-    return ~col & (inner > min_inner)
+    return box_free(cloud, grasps.translations, grasps.rotations, grasps.widths, float(np.mean(grasps.depths)),
+                    gripper, margin, min_inner)
+
+
+_SUBSAMPLE = 8  # first-pass point stride of box_free
+
+
+def box_free(points: np.ndarray, t: np.ndarray, R: np.ndarray, w: np.ndarray, depth: float, gripper: GripperSpec,
+             margin: float = 0.0, min_inner: int = 2) -> np.ndarray:
+    """``~col & (inner > min_inner)`` of :func:`dyngrasp.detection.heuristic.box_test` with ``dtype=np.float32``
+    (see :func:`collision_free`) for grasps (t (N, 3), R (N, 3, 3), w (N,)) against ``points`` (M, 3)."""
+    n = len(t)
+    free = np.zeros(n, dtype=bool)
+    pts = np.asarray(points, dtype=float).reshape(-1, 3)
+    if n == 0 or len(pts) == 0:
+        return free
+    L, fw, h, pd = gripper.finger_length, gripper.finger_width, gripper.height, gripper.palm_depth
+    half_x = (L + pd) / 2.0
+    t = np.asarray(t, dtype=float)
+    R = np.asarray(R, dtype=float)
+    w = np.asarray(w, dtype=float)
+    centres = t + (depth - half_x) * R[:, :, 0]
+    radius = np.sqrt(half_x ** 2 + (w / 2.0 + fw) ** 2 + (h / 2.0) ** 2)
+    # any point that a box test can count lies in its grasp's bounding ball (radius); the small pad keeps the
+    # pair set a superset under rounding, and points outside the ball fail the exact box test anyway
+    rmax = float(radius.max()) * (1.0 + 1e-6) + 1e-6
+    f32 = np.float32
+    T = np.ascontiguousarray(t.T, dtype=f32)  # (3, N): row-wise gathers are fast
+    Rc = np.ascontiguousarray(R.reshape(n, 9).T, dtype=f32)  # row 3 k + j: R[:, k, j]
+    hw = w.astype(f32) / f32(2.0)
+    hw_lo, hw_hi = hw + margin, hw + fw - margin  # the float32 thresholds box_test forms per pair
+    m = len(pts)
+    col = np.zeros(n, dtype=bool)
+    inner = np.zeros(n, dtype=np.int64)
+    if m > 16 * _SUBSAMPLE:
+        first = np.zeros(m, dtype=bool)
+        first[::_SUBSAMPLE] = True
+        parts = [np.nonzero(first)[0], np.nonzero(~first)[0]]
+    else:
+        parts = [np.arange(m)]
+    alive = np.arange(n)
+    for k, idx in enumerate(parts):
+        if k > 0:
+            alive = alive[~col[alive]]
+            if len(alive) == 0:
+                break
+            # only the points in the bounding box of the balls of the grasps still free can be in their boxes
+            lo = centres[alive].min(axis=0) - rmax
+            hi = centres[alive].max(axis=0) + rmax
+            q = pts[idx]
+            idx = idx[((q >= lo) & (q <= hi)).all(axis=1)]
+            if len(idx) == 0:
+                break
+        sub = pts[idx]
+        tree = cKDTree(sub, balanced_tree=False, compact_nodes=False)
+        qt = cKDTree(centres[alive], balanced_tree=False, compact_nodes=False)
+        pairs = qt.sparse_distance_matrix(tree, rmax, output_type="ndarray")
+        if len(pairs) == 0:
+            continue
+        gid = alive.take(pairs["i"])
+        pid = np.ascontiguousarray(pairs["j"])
+        P = np.ascontiguousarray(sub.T, dtype=f32)
+        dx = P[0].take(pid) - T[0].take(gid)
+        dy = P[1].take(pid) - T[1].take(gid)
+        dz = P[2].take(pid) - T[2].take(gid)
+        z = np.abs(dx * Rc[2].take(gid) + dy * Rc[5].take(gid) + dz * Rc[8].take(gid))
+        s = np.nonzero(z < max(h / 2.0, h / 2.0 - margin))[0]  # both counts need |z| below these
+        gid, dx, dy, dz, z = gid.take(s), dx.take(s), dy.take(s), dz.take(s), z.take(s)
+        x = dx * Rc[0].take(gid) + dy * Rc[3].take(gid) + dz * Rc[6].take(gid)
+        y = np.abs(dx * Rc[1].take(gid) + dy * Rc[4].take(gid) + dz * Rc[7].take(gid))
+        hwp, lo, hi = hw.take(gid), hw_lo.take(gid), hw_hi.take(gid)
+        in_x = (x > depth - L) & (x < depth)
+        inner += np.bincount(gid, weights=(z < h / 2.0) & in_x & (y <= hwp), minlength=n).astype(np.int64)
+        mg = margin
+        fingers = (x > depth - L + mg) & (x < depth - mg) & (y > lo) & (y < hi)
+        palm = (x > depth - L - pd + mg) & (x <= depth - L - mg) & (y < hi)
+        col[gid[(z < h / 2.0 - mg) & (fingers | palm)]] = True
+    free[alive] = ~col[alive] & (inner[alive] > min_inner)
+    return free
