@@ -219,8 +219,26 @@ def strided_points(depth: np.ndarray, K: np.ndarray, stride: int = 1, mask: np.n
 
 def scene_cloud(depth: np.ndarray, K: np.ndarray, voxel: float, mask: np.ndarray | None = None) -> np.ndarray:
     """The voxel-filtered cloud (M, 3) of the pixels with depth (inside ``mask``): every pixel is lifted (a
-    stride of 2 lost 1-2 AP through the collision check's point counts) and voxel cells keep their centroid."""
-    return voxel_down(strided_points(depth, K, 1, mask), voxel)
+    stride of 2 lost 1-2 AP through the collision check's point counts) and voxel cells keep their centroid.
+    ``voxel_down(strided_points(depth, K, 1, mask), voxel)`` (the same values), without the (N, 3) point array:
+    the coordinates are lifted straight into rows, x and y from per-column / per-row factors."""
+    d = np.asarray(depth)
+    h, w = d.shape
+    ok = d > 0
+    if mask is not None:
+        ok &= np.asarray(mask, dtype=bool)
+    z = d.astype(float)
+    # (u - cx) / fx * z as strided_points computes it: the factor is the same float64 for every pixel of a column
+    x = ((np.arange(w) - K[0, 2]) / K[0, 0])[None, :] * z
+    y = ((np.arange(h) - K[1, 2]) / K[1, 1])[:, None] * z
+    q = np.empty((3, int(np.count_nonzero(ok))))
+    if len(q[0]) == ok.size:
+        q[0], q[1], q[2] = x.reshape(-1), y.reshape(-1), z.reshape(-1)
+    else:
+        flat = ok.reshape(-1)
+        for k, c in enumerate((x, y, z)):
+            q[k] = c.reshape(-1)[flat]
+    return _voxel_rows(q, voxel)
 
 
 def voxel_down(points: np.ndarray, voxel: float) -> np.ndarray:
@@ -230,20 +248,53 @@ def voxel_down(points: np.ndarray, voxel: float) -> np.ndarray:
     the sort sees one key per run."""
     if len(points) == 0:
         return np.zeros((0, 3))
-    q = np.ascontiguousarray(np.asarray(points, dtype=float).T)  # (3, N): row-wise reductions are fast
-    keys = np.floor(q / voxel).astype(np.int64)
-    keys -= keys.min(axis=1)[:, None]
-    span = keys.max(axis=1) + 1
-    flat = (keys[0] * span[1] + keys[1]) * span[2] + keys[2]
+    return _voxel_rows(np.ascontiguousarray(np.asarray(points, dtype=float).T), voxel)  # (3, N): fast row reductions
+
+
+def _voxel_rows(q: np.ndarray, voxel: float) -> np.ndarray:
+    """:func:`voxel_down` of the points in the rows of ``q`` (3, N) float64 (C-contiguous)."""
+    n = q.shape[1]
+    if n == 0:
+        return np.zeros((0, 3))
+    # integer-valued float64 keys (exact below 2**53): floor(q / voxel) - its minimum, as int64 would give
+    keys = np.divide(q, voxel)
+    np.floor(keys, out=keys)
+    span = []
+    for k in range(3):  # row by row: much faster than broadcasting a (3, 1) column
+        keys[k] -= keys[k].min()
+        span.append(keys[k].max() + 1)
+    flat = keys[0]
+    flat *= span[1]
+    flat += keys[1]
+    flat *= span[2]
+    flat += keys[2]
     starts = np.flatnonzero(np.concatenate([[True], flat[1:] != flat[:-1]]))
     run_sums = np.add.reduceat(q, starts, axis=1)
-    run_counts = np.diff(np.append(starts, q.shape[1]))
-    _, inv = np.unique(flat[starts], return_inverse=True)
-    inv = inv.reshape(-1)
+    run_counts = np.diff(np.append(starts, n))
+    inv = _rank(flat[starts].astype(np.int64))
     m = int(inv.max()) + 1
     counts = np.bincount(inv, weights=run_counts, minlength=m)
     sums = np.stack([np.bincount(inv, weights=run_sums[k], minlength=m) for k in range(3)], axis=1)
     return sums / counts[:, None]
+
+
+def _rank(keys: np.ndarray) -> np.ndarray:
+    """``np.unique(keys, return_inverse=True)[1]`` of int64 keys >= 0: the index of each key among the sorted
+    distinct keys. When the keys and their positions fit in 63 bits together, one (SIMD) value sort of
+    key * 2**b + position replaces the arg-sort."""
+    n = len(keys)
+    b = max(int(n - 1).bit_length(), 1)
+    if n == 0 or int(keys.max()) >= 1 << (62 - b):
+        return np.unique(keys, return_inverse=True)[1].reshape(-1)
+    packed = np.sort((keys << b) | np.arange(n, dtype=np.int64))
+    order = packed & ((1 << b) - 1)
+    s = packed >> b
+    new = np.empty(n, dtype=bool)
+    new[0] = True
+    np.not_equal(s[1:], s[:-1], out=new[1:])
+    inv = np.empty(n, dtype=np.int64)
+    inv[order] = np.cumsum(new) - 1
+    return inv
 
 
 def _valid_pixels(depth: np.ndarray, mask: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
