@@ -14,7 +14,6 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from ..detection.heuristic import dominant_plane
 
 __all__ = ["PATCH_SIDE_RATIO", "xyz_map", "source_map", "lift_pixels", "extract_patches", "gather_patches",
            "uniform_centres", "fps", "foreground_centres", "project_points", "estimate_depth_noise", "denoise_depth",
@@ -322,12 +321,62 @@ def fps(points: np.ndarray, n: int, rng: np.random.Generator) -> np.ndarray:
         return np.arange(m)
     out = np.empty(n, dtype=np.int64)
     out[0] = int(rng.integers(m))
-    p = np.asarray(points, dtype=float)
-    d = ((p - p[out[0]]) ** 2).sum(axis=1)  # squared distances: the same arg-max, no square roots
+    px, py, pz = np.ascontiguousarray(np.asarray(points, dtype=float).T)  # rows: fast, and the same sums
+    d, e, f = np.empty(m), np.empty(m), np.empty(m)
+
+    def sq(j: int, r: np.ndarray) -> np.ndarray:
+        # squared distances (dx dx + dy dy) + dz dz: ((p - p[j]) ** 2).sum(axis=1) bit for bit, no square roots
+        np.subtract(px, px[j], out=r)
+        np.multiply(r, r, out=r)
+        np.subtract(py, py[j], out=f)
+        np.multiply(f, f, out=f)
+        r += f
+        np.subtract(pz, pz[j], out=f)
+        np.multiply(f, f, out=f)
+        r += f
+        return r
+
+    sq(out[0], d)
     for i in range(1, n):
         out[i] = int(np.argmax(d))
-        np.minimum(d, ((p - p[out[i]]) ** 2).sum(axis=1), out=d)
+        np.minimum(d, sq(out[i], e), out=d)
     return out
+
+
+def _dominant_plane(pts: np.ndarray, rng: np.random.Generator, thresh: float = 0.005,
+                    iters: int = 80) -> tuple[np.ndarray, float] | None:
+    """:func:`dyngrasp.detection.heuristic.dominant_plane` (the same random draws, arithmetic, hypotheses and
+    plane) with the Python loop cut to one matrix-vector product per hypothesis: the normals are formed together
+    and the inliers of all hypotheses counted together."""
+    if len(pts) < 50:
+        return None
+    tri = rng.integers(0, len(pts), (iters, 3))
+    pa, pb, pc = pts[tri[:, 0]], pts[tri[:, 1]], pts[tri[:, 2]]
+    normals = np.cross(pb - pa, pc - pa)  # row by row the same as one cross at a time
+    nn = np.array([np.linalg.norm(v) for v in normals])
+    good = nn >= 1e-9
+    normals[good] /= nn[good, None]
+    dist = np.empty((iters, len(pts)))
+    for i in range(iters):  # the same matrix-vector products (a (N, 3) x (3, K) product may round differently)
+        np.matmul(pts, normals[i], out=dist[i])
+        dist[i] -= normals[i] @ pa[i]
+    np.abs(dist, out=dist)
+    counts = np.count_nonzero(dist < thresh, axis=1)
+    counts[~good] = -1
+    ib = int(np.argmax(counts))  # the first best, as the strict '>' of the sequential search
+    best_n = int(counts[ib])
+    if best_n <= 0 or best_n < 0.15 * len(pts):
+        return None
+    n, c = normals[ib].copy(), -float(normals[ib] @ pa[ib])
+    inl = np.abs(pts @ n + c) < thresh  # refine by least squares on the inliers
+    q = pts[inl]
+    centroid = q.mean(axis=0)
+    _, _, vt = np.linalg.svd(q - centroid, full_matrices=False)
+    n = vt[2]
+    c = -float(n @ centroid)
+    if c < 0:  # the camera (origin) on the positive side
+        n, c = -n, -c
+    return n, c
 
 
 def foreground_centres(depth: np.ndarray, K: np.ndarray, mask: np.ndarray | None, n: int,
@@ -349,7 +398,7 @@ def foreground_centres(depth: np.ndarray, K: np.ndarray, mask: np.ndarray | None
     if len(pts) == 0:
         return np.zeros((0, 3))
     sub = pts if len(pts) <= RANSAC_POINTS else pts[rng.choice(len(pts), RANSAC_POINTS, replace=False)]
-    plane = dominant_plane(sub, rng, inlier)
+    plane = _dominant_plane(sub, rng, inlier)
     if plane is not None:
         fg = pts[pts @ plane[0] + plane[1] > margin]
         pts = fg if len(fg) else pts
