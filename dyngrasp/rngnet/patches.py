@@ -14,7 +14,6 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-
 __all__ = ["PATCH_SIDE_RATIO", "xyz_map", "source_map", "lift_pixels", "extract_patches", "gather_patches",
            "uniform_centres", "fps", "foreground_centres", "project_points", "estimate_depth_noise", "denoise_depth",
            "residual_noise", "strided_points", "scene_cloud", "voxel_down"]
