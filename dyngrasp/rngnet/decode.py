@@ -132,37 +132,45 @@ def box_free(points: np.ndarray, t: np.ndarray, R: np.ndarray, w: np.ndarray, de
     Rc = np.ascontiguousarray(R.reshape(n, 9).T, dtype=f32)  # row 3 k + j: R[:, k, j]
     hw = w.astype(f32) / f32(2.0)
     hw_lo, hw_hi = hw + margin, hw + fw - margin  # the float32 thresholds box_test forms per pair
-    m = len(pts)
     col = np.zeros(n, dtype=bool)
     inner = np.zeros(n, dtype=np.int64)
-    if m > 16 * _SUBSAMPLE:
-        first = np.zeros(m, dtype=bool)
-        first[::_SUBSAMPLE] = True
-        parts = [np.nonzero(first)[0], np.nonzero(~first)[0]]
-    else:
-        parts = [np.arange(m)]
+    P64 = np.ascontiguousarray(pts.T)  # (3, M) rows: fast gathers and comparisons
+    P = P64.astype(f32)
+
+    def near(sel: np.ndarray) -> np.ndarray:
+        """Points in the bounding box of the balls of grasps ``sel``: only they can be in those grasps' boxes."""
+        lo = centres[sel].min(axis=0) - rmax
+        hi = centres[sel].max(axis=0) + rmax
+        ok = (P64[0] >= lo[0]) & (P64[0] <= hi[0])
+        for k in (1, 2):
+            ok &= P64[k] >= lo[k]
+            ok &= P64[k] <= hi[k]
+        return ok
+
     alive = np.arange(n)
-    for k, idx in enumerate(parts):
+    cand = near(alive)
+    idx = np.flatnonzero(cand)
+    if len(idx) > 16 * _SUBSAMPLE:  # first pass on a subsample, second on the rest
+        passes = [idx[::_SUBSAMPLE]]
+        cand[passes[0]] = False
+        passes.append(None)
+    else:
+        passes = [idx]
+    for k, idx in enumerate(passes):
         if k > 0:
             alive = alive[~col[alive]]
             if len(alive) == 0:
                 break
-            # only the points in the bounding box of the balls of the grasps still free can be in their boxes
-            lo = centres[alive].min(axis=0) - rmax
-            hi = centres[alive].max(axis=0) + rmax
-            q = pts[idx]
-            idx = idx[((q >= lo) & (q <= hi)).all(axis=1)]
-            if len(idx) == 0:
-                break
-        sub = pts[idx]
-        tree = cKDTree(sub, balanced_tree=False, compact_nodes=False)
+            idx = np.flatnonzero(cand & near(alive))
+        if len(idx) == 0:
+            break
+        tree = cKDTree(np.take(pts, idx, axis=0), balanced_tree=False, compact_nodes=False)
         qt = cKDTree(centres[alive], balanced_tree=False, compact_nodes=False)
         pairs = qt.sparse_distance_matrix(tree, rmax, output_type="ndarray")
         if len(pairs) == 0:
             continue
         gid = alive.take(pairs["i"])
-        pid = np.ascontiguousarray(pairs["j"])
-        P = np.ascontiguousarray(sub.T, dtype=f32)
+        pid = idx.take(pairs["j"])
         dx = P[0].take(pid) - T[0].take(gid)
         dy = P[1].take(pid) - T[1].take(gid)
         dz = P[2].take(pid) - T[2].take(gid)

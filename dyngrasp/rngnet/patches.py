@@ -147,17 +147,24 @@ def gather_patches(rgb: np.ndarray, depth: np.ndarray, K: np.ndarray, centres: n
     gv = (vc[:, None, None] + dv) / np.float32(h - 1) * np.float32(2) - np.float32(1)
     iu = np.rint((gu + np.float32(1)) / np.float32(2) * np.float32(w - 1))
     iv = np.rint((gv + np.float32(1)) / np.float32(2) * np.float32(h - 1))
-    iu, iv = np.broadcast_arrays(iu, iv)
-    inside = (iu >= 0) & (iu <= w - 1) & (iv >= 0) & (iv <= h - 1)
-    iu = np.where(inside, iu, 0).astype(np.int64)
-    iv = np.where(inside, iv, 0).astype(np.int64)
-    flat = iv * w + iu
+    # separable: the column index depends on (patch, column) only, the row index on (patch, row) only
+    inside_u = (iu >= 0) & (iu <= w - 1)  # (M, 1, S)
+    inside_v = (iv >= 0) & (iv <= h - 1)  # (M, S, 1)
+    inside = inside_u & inside_v
+    iu = np.where(inside_u, iu, 0).astype(np.int64)  # any pixel index will do outside: those values are masked
+    iv = np.where(inside_v, iv, 0).astype(np.int64)
+    flat = iv * w + iu  # (M, S, S)
     out = np.empty((m, 6, size, size), np.float32)
-    zz = np.where(inside, np.asarray(depth, dtype=np.float32).reshape(-1)[flat], np.float32(0))
-    col = np.asarray(rgb).reshape(-1, 3)[flat]  # (M, S, S, 3) uint8
-    out[:, :3] = np.moveaxis(col, -1, 1).astype(np.float32) / np.float32(255.0)
-    out[:, :3] *= inside[:, None]
-    # camera coordinates as xyz_map computes them (float64, then float32)
+    zz = np.asarray(depth, dtype=np.float32).reshape(-1).take(flat)
+    clipped = not inside.all()  # usually every patch lies inside the image
+    if clipped:
+        zz *= inside  # 0 outside the image (depth >= 0)
+    col = np.take(np.asarray(rgb).reshape(-1, 3), flat, axis=0)  # (M, S, S, 3) uint8
+    for ch in range(3):
+        np.divide(col[..., ch], np.float32(255.0), out=out[:, ch])
+        if clipped:
+            out[:, ch] *= inside
+    # camera coordinates as xyz_map computes them (float64, then float32), the factors per column / row
     x = ((iu.astype(np.float32) - K[0, 2]) / K[0, 0] * zz).astype(np.float32)
     y = ((iv.astype(np.float32) - K[1, 2]) / K[1, 1] * zz).astype(np.float32)
     valid = zz > 0
