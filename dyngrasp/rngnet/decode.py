@@ -106,6 +106,7 @@ def collision_free(grasps: GraspSet, points: np.ndarray, gripper: GripperSpec, v
 
 
 _SUBSAMPLE = 8  # first-pass point stride of box_free
+_LEAF = 64  # cKDTree leaf size of box_free (larger leaves: faster build and pair search here)
 
 
 def box_free(points: np.ndarray, t: np.ndarray, R: np.ndarray, w: np.ndarray, depth: float, gripper: GripperSpec,
@@ -164,7 +165,7 @@ def box_free(points: np.ndarray, t: np.ndarray, R: np.ndarray, w: np.ndarray, de
             idx = np.flatnonzero(cand & near(alive))
         if len(idx) == 0:
             break
-        tree = cKDTree(np.take(pts, idx, axis=0), balanced_tree=False, compact_nodes=False)
+        tree = cKDTree(np.take(pts, idx, axis=0), leafsize=_LEAF, balanced_tree=False, compact_nodes=False)
         qt = cKDTree(centres[alive], balanced_tree=False, compact_nodes=False)
         pairs = qt.sparse_distance_matrix(tree, rmax, output_type="ndarray")
         if len(pairs) == 0:
