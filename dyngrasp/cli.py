@@ -157,6 +157,8 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--backend", default=None, help="rngnet: eager | bf16 | torchscript | torchscript-bf16")
     ap.add_argument("--depth-noise", type=float, default=0.0, help="Gaussian depth noise sigma (m) added to the "
                     "test images (robustness)")
+    ap.add_argument("--hand-filter", action="store_true",
+                    help="drop the detector's grasps whose Panda hand hits the observed scene (HandFilter)")
     ap.add_argument("--protocol", default="panda", choices=["panda", "graspnet"],
                     help="how grasps are judged: panda (default; the simulated Panda hand, its flat pads) or graspnet "
                          "(graspnetAPI's evaluation gripper and central-line contacts)")
@@ -225,11 +227,11 @@ def _labels(args: argparse.Namespace) -> int:
 
 def format_ap(res: dict[str, Any]) -> str:
     """Table of an :func:`dyngrasp.evaluation.ap.eval_split` result (AP in percent), one row per split."""
-    head = f"{'detector':<10} {'split':<8} {'scenes':>6} {'images':>6} {'AP':>6} {'AP0.8':>6} {'AP0.4':>6}"
+    head = f"{'detector':<16} {'split':<8} {'scenes':>6} {'images':>6} {'AP':>6} {'AP0.8':>6} {'AP0.4':>6}"
     lines = [head, "-" * len(head)]
     rows = list(res.get("per_split", [])) if res["split"] == "all" else []
     for r in rows + [res]:
-        lines.append(f"{res['detector']:<10} {r['split']:<8} {r['scenes']:>6} {r['images']:>6} {r['AP']:>6.2f} "
+        lines.append(f"{res['detector']:<16} {r['split']:<8} {r['scenes']:>6} {r['images']:>6} {r['AP']:>6.2f} "
                      f"{r['AP0.8']:>6.2f} {r['AP0.4']:>6.2f}")
     lines.append(f"protocol {res.get('protocol', 'panda')}; wall time {res['wall_time_s']:.1f} s "
                  f"(detector {res['detect_time_s']:.1f} s)")
@@ -252,9 +254,13 @@ def _eval_ap(args: argparse.Namespace) -> int:
         if args.depth_noise < 0:
             raise BenchError(f"--depth-noise must be >= 0, got {args.depth_noise}")
         det = make_detector(args.detector, seed=args.seed, options=opts)
+        if args.hand_filter:
+            from .detection.hand_filter import HandFilter
+
+            det = HandFilter(det)
         res = eval_split(det, args.split, scenes=args.scenes, progress=not args.no_progress,
                          depth_noise=args.depth_noise, protocol=args.protocol)
-    res["detector"] = args.detector
+    res["detector"] = args.detector + ("+hand" if args.hand_filter else "")
     if args.split == "all":
         res["per_split"] = []
         for sp in ("seen", "similar", "novel"):

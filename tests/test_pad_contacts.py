@@ -106,3 +106,46 @@ def test_panda_hand_against_the_table_plane():
     side = trimesh.transformations.rotation_matrix(np.deg2rad(85.0), Y[0])[:3, :3] @ R[0]  # approach ~horizontal
     assert hits(0.012, side[None])  # fingers 2.1 cm tall clear the table, the 4.1-6.3 cm hand body does not
     assert not hits(0.04, side[None])
+
+
+def test_hand_filter_drops_a_grasp_whose_hand_meets_the_table():
+    """A box on a table seen from above: the top-down grasp over it keeps its hand clear; the same grasp
+    lowered until the fingertips sink 1 cm into the table is dropped, and so is a side grasp whose hand body
+    lies on the table. The wrapped detector's other attributes stay reachable."""
+    from dyngrasp.detection.hand_filter import HandFilter
+    from dyngrasp.geometry import RGBDFrame, intrinsics_from_fov, look_at
+    from dyngrasp.grasps import GraspSet
+
+    K = intrinsics_from_fov(320, 240, 60.0)
+    T_world_cam = look_at([0.0, 0.0, 0.6], [0.0, 0.0, 0.0], up=[0.0, 1.0, 0.0])
+    # a depth image of the table plane z = 0 with a 4 x 4 x 5 cm box at the origin, rendered by ray casting
+    shift = trimesh.transformations.translation_matrix
+    scene = trimesh.util.concatenate([trimesh.creation.box(extents=(0.6, 0.6, 0.02), transform=shift([0, 0, -0.01])),
+                                      trimesh.creation.box(extents=(0.04, 0.04, 0.05), transform=shift([0, 0, 0.025]))])
+    v, u = np.mgrid[0:240, 0:320]
+    rays = np.stack([(u + 0.5 - K[0, 2]) / K[0, 0], (v + 0.5 - K[1, 2]) / K[1, 1], np.ones_like(u, float)], -1)
+    dirs = rays.reshape(-1, 3) @ T_world_cam[:3, :3].T
+    caster = MeshCaster(scene)
+    dist, _ = caster.cast(np.repeat(T_world_cam[:3, 3][None], len(dirs), 0), dirs)
+    z = (dist / np.linalg.norm(rays.reshape(-1, 3), axis=1)).reshape(240, 320)
+    frame = RGBDFrame(np.zeros((240, 320, 3), np.uint8), np.where(np.isfinite(z), z, 0).astype(np.float32), K,
+                      T_world_cam)
+    down = np.stack([[0.0, 0.0, -1.0], [0.0, 1.0, 0.0], [1.0, 0.0, 0.0]], axis=1)  # world frame
+    side = trimesh.transformations.rotation_matrix(np.deg2rad(90.0), [0, 1, 0])[:3, :3] @ down
+    Rcw = T_world_cam[:3, :3].T
+    t_world = np.array([[0.0, 0.0, 0.045], [0.0, 0.0, 0.01], [-0.02, 0.0, 0.02]])
+    R_world = np.stack([down, down, side])
+    grasps = GraspSet((t_world - T_world_cam[:3, 3]) @ Rcw.T, np.einsum("ij,njk->nik", Rcw, R_world),
+                      np.full(3, 0.06), 0.02, np.array([0.9, 0.8, 0.7]), frame="camera")
+
+    class Fixed:
+        name, extra = "fixed", 42
+
+        def detect(self, frame, mask=None):
+            return grasps
+
+    hf = HandFilter(Fixed())
+    assert hf.collides(frame, grasps).tolist() == [False, True, True]
+    assert len(hf.detect(frame)) == 1 and hf.name == "fixed+hand" and hf.extra == 42
+    with pytest.raises(TypeError):
+        HandFilter(object())

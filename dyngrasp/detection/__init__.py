@@ -10,3 +10,7 @@ from .heuristic import HeuristicDetector  # noqa: E402
 from .random_detector import RandomDetector  # noqa: E402
 
 __all__ += ["HeuristicDetector", "RandomDetector"]
+
+from .hand_filter import HandFilter  # noqa: E402
+
+__all__ += ["HandFilter"]

@@ -52,6 +52,7 @@ from scipy.spatial import cKDTree
 from ..geometry import RGBDFrame, invert_transform, transform_points
 from ..grasps import GraspSet
 from ..grippers import GRASPNET_EVAL
+from ..panda_hand import PANDA_FINGER, PANDA_HAND, PANDA_TABLE_SINK, panda_box_test  # noqa: F401 (re-exported)
 
 __all__ = [
     "MU_LIST", "TOP_K", "eval_image", "grasp_scores", "eval_scene", "eval_split", "precision_at_k", "gripper_box_test",
@@ -66,7 +67,6 @@ MAX_WIDTH = 0.10  # m, widths are clipped to [0, MAX_WIDTH]
 NMS_TRANSLATION = 0.03  # m
 NMS_ROTATION = np.deg2rad(30.0)  # rad
 VOXEL = 0.008  # m, model point voxel size
-PANDA_TABLE_SINK = 0.003  # m, Panda box corners this far below the table top still pass (the hulls are rounded)
 EMPTY_THRESH = 10  # points in the closing region
 OUTLIER = 0.05  # m, scene crop margin around each object's box
 GRIPPER_HEIGHT = 0.02  # m (evaluation gripper, hard-coded in graspnetAPI)
@@ -183,14 +183,6 @@ def gripper_box_test(points: np.ndarray, translations: np.ndarray, rotations: np
     return collision, inner
 
 
-#: The Franka Panda hand as PyBullet simulates it (convex hulls of pybullet_data's franka_panda collision
-#: meshes, envs/gripper_trial.py), in the gripper frame relative to the fingertips at x = depth:
-#: fingers 5.38 cm long, 2.1 cm tall, 1.5-2.6 cm thick from the pad outward; the hand body behind them,
-#: 20.8 cm wide, from 4.62 cm behind the fingertips (palm face, 4.1 cm tall) to 13.8 cm (6.3 cm tall).
-PANDA_FINGER = (0.0538, 0.021, 0.02)  # length, height, thickness (m)
-PANDA_HAND = ((0.0462, 0.076, 0.041), (0.076, 0.138, 0.063))  # (from, to behind the tips, height) per block
-PANDA_HAND_HALF_WIDTH = 0.104  # m
-PANDA_MAX_WIDTH = 0.08  # m
 PANDA_OUTLIER = 0.15  # m, scene crop margin for the Panda model (the hand is 20 cm wide)
 COLLISION_MODELS = ("graspnet", "panda")
 CONTACT_MODELS = ("pad", "line", "line_pads")
@@ -235,52 +227,6 @@ def get_protocol(protocol: str | Protocol) -> Protocol:
     if protocol not in PROTOCOLS:
         raise ValueError(f"unknown protocol {protocol!r}; expected one of {', '.join(PROTOCOLS)}")
     return PROTOCOLS[protocol]
-
-
-def panda_box_test(points: np.ndarray, translations: np.ndarray, rotations: np.ndarray, widths: np.ndarray,
-                   depths: np.ndarray, table: tuple[np.ndarray, np.ndarray] | None = None,
-                   sink: float = PANDA_TABLE_SINK, chunk: int = 4_000_000) -> np.ndarray:
-    """Collision (N,) bool of N grasps with the Panda hand (:data:`PANDA_FINGER`, :data:`PANDA_HAND`)
-    against points (P, 3), same frame: any point inside a finger box (opening ``min(w, 0.08)``) or a
-    hand-body box, or, with ``table`` = (a point on the table top, its upward unit normal), any box corner
-    more than ``sink`` below the table top (exact, where graspnetAPI's table points lie 8 mm apart). The
-    boxes circumscribe the hand's rounded hulls: fingertips that the boxes sink 1-3 mm into the table
-    touch it in PyBullet without a collision (``benchmarks/physics_agreement.py``)."""
-    points = np.asarray(points, dtype=float).reshape(-1, 3)
-    n = len(translations)
-    collision = np.zeros(n, dtype=bool)
-    if n == 0:
-        return collision
-    L, H, T = PANDA_FINGER
-    w_all = np.minimum(np.asarray(widths, dtype=float), PANDA_MAX_WIDTH) / 2.0
-    d_all = np.asarray(depths, dtype=float)
-    if table is not None:  # exact: the boxes' corners against the plane
-        p0, up = np.asarray(table[0], dtype=float), np.asarray(table[1], dtype=float)
-        sx, sy, sz = np.meshgrid([0, 1], [0, 1], [-1, 1], indexing="ij")
-        sx, sy, sz = sx.ravel(), sy.ravel(), sz.ravel()
-        boxes = [(d_all - L, d_all, w_all, w_all + T, H / 2), (d_all - L, d_all, -w_all - T, -w_all, H / 2)]
-        boxes += [(d_all - hi, d_all - lo, np.full(n, -PANDA_HAND_HALF_WIDTH), np.full(n, PANDA_HAND_HALF_WIDTH),
-                   h / 2) for lo, hi, h in PANDA_HAND]
-        for x0, x1, y0, y1, hz in boxes:
-            local = np.stack([np.where(sx[None] == 0, x0[:, None], x1[:, None]),
-                              np.where(sy[None] == 0, y0[:, None], y1[:, None]),
-                              np.broadcast_to(sz[None] * hz, (n, len(sz)))], axis=-1)  # (N, 8, 3)
-            world = np.einsum("nij,nkj->nki", rotations, local) + translations[:, None]
-            collision |= ((world - p0) @ up < -sink).any(axis=1)
-    if len(points) == 0:
-        return collision
-    step = max(1, chunk // max(len(points), 1))
-    for s in range(0, n, step):
-        t, R = translations[s:s + step], rotations[s:s + step]
-        w, d = w_all[s:s + step, None], d_all[s:s + step, None]
-        local = np.einsum("npk,nkj->npj", points[None] - t[:, None], R)
-        back = d - local[..., 0]  # distance behind the fingertips
-        y, z = np.abs(local[..., 1]), np.abs(local[..., 2])
-        hit = (back > 0) & (back < L) & (z < H / 2) & (y > w) & (y < w + T)
-        for lo, hi, h in PANDA_HAND:
-            hit |= (back > lo) & (back < hi) & (z < h / 2) & (y < PANDA_HAND_HALF_WIDTH)
-        collision[s:s + step] |= hit.any(axis=1)
-    return collision
 
 
 def _scene_geometry(scene: dict[str, Any], view: int, models: list[_Model]) -> dict[str, Any]:
