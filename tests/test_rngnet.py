@@ -328,6 +328,40 @@ def test_box_free_matches_box_test():
     assert not box_free(np.zeros((0, 3)), t, R, w, 0.02, PANDA).any()
 
 
+def test_fast_cloud_plane_and_fps_match_their_references():
+    """scene_cloud == voxel_down(strided_points) bit for bit (dropped pixels, mask), _rank == np.unique's inverse,
+    _dominant_plane == heuristic.dominant_plane (same draws), fps == the one-at-a-time reference."""
+    from dyngrasp.detection.heuristic import dominant_plane
+    from dyngrasp.rngnet.patches import _dominant_plane, _rank, fps, scene_cloud, strided_points, voxel_down
+
+    rng = np.random.default_rng(2)
+    d, _ = _scene()
+    d = d + rng.normal(0, 0.002, d.shape).astype(np.float32)
+    d[rng.random(d.shape) < 0.05] = 0
+    mask = rng.random(d.shape) < 0.8
+    for m in (None, mask):
+        a = scene_cloud(d, K, 0.005, m)
+        b = voxel_down(strided_points(d, K, 1, m), 0.005)
+        assert a.shape == b.shape and (a == b).all()
+    for keys in (rng.integers(0, 50, 1000), rng.integers(0, 1 << 60, 1000), np.array([7])):
+        np.testing.assert_array_equal(_rank(keys), np.unique(keys, return_inverse=True)[1].reshape(-1))
+    cloud = scene_cloud(d, K, 0.005)
+    sub = cloud[rng.choice(len(cloud), 3000, replace=False)]
+    for thr in (0.005, 1e-4):
+        r1, r2 = np.random.default_rng(3), np.random.default_rng(3)
+        p1, p2 = dominant_plane(sub, r1, thr), _dominant_plane(sub, r2, thr)
+        assert (p1 is None) == (p2 is None)
+        if p1 is not None:
+            assert (p1[0] == p2[0]).all() and p1[1] == p2[1]
+        assert r1.integers(1 << 30) == r2.integers(1 << 30)
+    ref = [int(np.random.default_rng(4).integers(len(cloud)))]
+    dist = ((cloud - cloud[ref[0]]) ** 2).sum(axis=1)
+    for _ in range(29):
+        ref.append(int(np.argmax(dist)))
+        dist = np.minimum(dist, ((cloud - cloud[ref[-1]]) ** 2).sum(axis=1))
+    np.testing.assert_array_equal(fps(cloud, 30, np.random.default_rng(4)), ref)
+
+
 def test_grasp_nms_matches_the_greedy_reference():
     from dyngrasp.grasps import grasp_nms
 
