@@ -59,7 +59,9 @@ def main() -> int:
     }
     for f in a.ap:
         r = json.loads(Path(f).read_text())
-        card["ap"][r["split"]] = {k: round(r[k], 2) for k in ("AP", "AP0.8", "AP0.4")} | {"scenes": r["scenes"]}
+        key = r["split"] + ("+hand" if str(r.get("detector", "")).endswith("+hand") else "")
+        card["ap"][key] = {k: round(r[k], 2) for k in ("AP", "AP0.8", "AP0.4")} | {
+            "scenes": r["scenes"], "protocol": r.get("protocol", "graspnet")}
     dest = Path(a.dest)
     dest.mkdir(parents=True, exist_ok=True)
     slim = {k: v for k, v in ck.items() if k != "optimizer"}

@@ -61,8 +61,13 @@ def dominant_plane(pts: np.ndarray, rng: np.random.Generator, thresh: float = 0.
             best, best_n = (n, -float(n @ pts[a])), k
     if best is None or best_n < 0.15 * len(pts):
         return None
-    n, c = best
-    inl = np.abs(pts @ n + c) < thresh  # refine by least squares on the inliers
+    return refine_plane(pts, *best, thresh)
+
+
+def refine_plane(pts: np.ndarray, n: np.ndarray, c: float, thresh: float) -> tuple[np.ndarray, float]:
+    """The plane n . p + c = 0 refitted by least squares to its inliers among ``pts`` (distance < thresh, m),
+    its normal turned toward the camera at the origin."""
+    inl = np.abs(pts @ n + c) < thresh
     q = pts[inl]
     centroid = q.mean(axis=0)
     _, _, vt = np.linalg.svd(q - centroid, full_matrices=False)

@@ -9,6 +9,10 @@ visible grasps, score = 1.1 - mu), then degrades them on request:
 * ``rotation_noise_deg``: each rotation is left-multiplied (camera frame) by a rotation about a
   uniformly random axis by an angle ~ N(0, std) degrees.
 
+With ``hand_check`` (default) the grasps whose Franka hand (fingers and the 20.8 cm hand body,
+:mod:`dyngrasp.panda_hand`, scaled with the gripper) would hit an object's model points or sink into the
+table are dropped first: the labels' own collision test only knows the small finger and palm boxes.
+
 Randomness comes from one seeded ``numpy.random.Generator`` (``seed``, or ``reset(seed)``).
 Output: camera frame, sorted by score, optionally NMS'd and cut to ``top_k``.
 """
@@ -19,9 +23,10 @@ import os
 from typing import Any
 
 import numpy as np
+import trimesh
 from scipy.spatial.transform import Rotation
 
-from ..geometry import RGBDFrame, project
+from ..geometry import RGBDFrame, invert_transform, project, transform_points
 from ..grasps import GraspSet
 from ..grippers import PANDA, GripperSpec
 
@@ -40,7 +45,7 @@ class OracleDetector:
     def __init__(self, gripper: GripperSpec = PANDA, top_k: int | None = None, translation_noise: float = 0.0,
                  rotation_noise_deg: float = 0.0, miss_rate: float = 0.0, seed: int | None = 0,
                  miss_object_rate: float = 0.0, nms: tuple[float, float] | None = None,
-                 cache_dir: str | os.PathLike | None = None, **scene_kw: Any) -> None:
+                 cache_dir: str | os.PathLike | None = None, hand_check: bool = True, **scene_kw: Any) -> None:
         for name, v in (("translation_noise", translation_noise), ("rotation_noise_deg", rotation_noise_deg)):
             if not (np.isfinite(v) and v >= 0):
                 raise ValueError(f"{name} must be >= 0, got {v}")
@@ -57,6 +62,7 @@ class OracleDetector:
         self.miss_object_rate = float(miss_object_rate)
         self.nms = nms
         self.cache_dir = cache_dir
+        self.hand_check = bool(hand_check)
         self.scene_kw = scene_kw
         self.rng = np.random.default_rng(seed)
         self.object_poses: dict[int, tuple[Any, np.ndarray]] = {}
@@ -79,6 +85,8 @@ class OracleDetector:
             keep = self.rng.random(len(poses)) >= self.miss_object_rate
             poses = {k: poses[k] for k, kp in zip(list(poses), keep) if kp}
         g = scene_grasps(poses, frame, self.gripper, cache_dir=self.cache_dir, **self.scene_kw)
+        if self.hand_check and len(g):
+            g = g[np.nonzero(~self._hand_collides(g, frame))[0]]
         if mask is not None and len(g):
             g = g[np.nonzero(_in_mask(g.translations, frame.K, np.asarray(mask, dtype=bool)))[0]]
         g = self._degrade(g)
@@ -88,6 +96,22 @@ class OracleDetector:
         if self.top_k is not None:
             g = g[: self.top_k]
         return g
+
+    def _hand_collides(self, g: GraspSet, frame: RGBDFrame) -> np.ndarray:
+        """(N,) bool: the Panda hand of each camera-frame grasp hits a posed object's model points or the table."""
+        from ..panda_hand import PANDA_MAX_WIDTH, panda_box_test
+
+        T_cam_world = invert_transform(frame.T_world_cam)
+        pts = [transform_points(T_cam_world @ T, _object_points(o)) for o, T in self.object_poses.values()]
+        table = None
+        table_z = self.scene_kw.get("table_z", 0.0)
+        if table_z is not None:
+            table = (transform_points(T_cam_world, np.array([[0.0, 0.0, table_z]]))[0], T_cam_world[:3, 2])
+        s = self.gripper.max_width / PANDA_MAX_WIDTH  # the hand scales with the gripper
+        if table is not None:
+            table = (table[0] / s, table[1])
+        cloud = np.concatenate(pts) / s if pts else np.zeros((0, 3))
+        return panda_box_test(cloud, g.translations / s, g.rotations, g.widths / s, g.depths / s, table=table)
 
     def _degrade(self, g: GraspSet) -> GraspSet:
         n = len(g)
@@ -107,6 +131,18 @@ class OracleDetector:
             ang = np.deg2rad(self.rng.normal(0.0, self.rotation_noise_deg, size=n))
             R = Rotation.from_rotvec(axis * ang[:, None]).as_matrix() @ R
         return GraspSet(t, R, g.widths, g.depths, g.scores, g.object_ids, g.frame, g.heights)
+
+
+def _object_points(obj: Any) -> np.ndarray:
+    """Surface points (P, 3) of a catalogue name, a catalogue object or a trimesh, in its body frame (m)."""
+    from ..evaluation.ap import _mesh_model_points, model_points
+
+    if isinstance(obj, str):
+        return model_points(obj)
+    if isinstance(obj, trimesh.Trimesh):
+        return _mesh_model_points(obj, 0)
+    name = getattr(obj, "name", None)
+    return model_points(name) if isinstance(name, str) else _mesh_model_points(obj.mesh(), 0)
 
 
 def _in_mask(points_cam: np.ndarray, K: np.ndarray, mask: np.ndarray) -> np.ndarray:

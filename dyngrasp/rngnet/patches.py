@@ -14,6 +14,8 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
+from ..detection.heuristic import refine_plane
+
 __all__ = ["PATCH_SIDE_RATIO", "xyz_map", "source_map", "lift_pixels", "extract_patches", "gather_patches",
            "uniform_centres", "fps", "foreground_centres", "project_points", "estimate_depth_noise", "denoise_depth",
            "residual_noise", "strided_points", "scene_cloud", "voxel_down"]
@@ -373,16 +375,7 @@ def _dominant_plane(pts: np.ndarray, rng: np.random.Generator, thresh: float = 0
     best_n = int(counts[ib])
     if best_n <= 0 or best_n < 0.15 * len(pts):
         return None
-    n, c = normals[ib].copy(), -float(normals[ib] @ pa[ib])
-    inl = np.abs(pts @ n + c) < thresh  # refine by least squares on the inliers
-    q = pts[inl]
-    centroid = q.mean(axis=0)
-    _, _, vt = np.linalg.svd(q - centroid, full_matrices=False)
-    n = vt[2]
-    c = -float(n @ centroid)
-    if c < 0:  # the camera (origin) on the positive side
-        n, c = -n, -c
-    return n, c
+    return refine_plane(pts, normals[ib].copy(), -float(normals[ib] @ pa[ib]), thresh)
 
 
 def foreground_centres(depth: np.ndarray, K: np.ndarray, mask: np.ndarray | None, n: int,
