@@ -166,6 +166,25 @@ def test_detector_bad_input_and_empty_frame(tmp_path):
     assert g.frame == "camera" and np.isfinite(g.scores).all() and (g.widths <= PANDA.max_width + 1e-9).all()
 
 
+def test_width_margin_opens_each_jaw_beyond_the_predicted_width(tmp_path):
+    """The opening is the predicted width + 2 x width_margin, clipped to the gripper's; the default margin is
+    w_ref / 6 (1 cm for the Panda); a negative margin is refused."""
+    path = tmp_path / "m.pt"
+    _tiny_checkpoint(path, seed=1)
+    d, rgb = _scene()
+    kw = dict(checkpoint=path, num_centers=16, patch_size=16, collision_check=False, nms=False, max_grasps=None)
+    frame = RGBDFrame(rgb, d, K, np.eye(4))
+    tight = RNGNetDetector(width_margin=0.0, **kw).detect(frame)
+    default = RNGNetDetector(**kw)
+    assert default.width_margin == pytest.approx(0.01)
+    wide = default.detect(frame)
+    assert len(tight) > 0 and len(wide) == len(tight)
+    np.testing.assert_allclose(wide.widths, np.minimum(tight.widths + 0.02, PANDA.max_width), atol=1e-9)
+    np.testing.assert_allclose(wide.translations, tight.translations, atol=1e-12)
+    with pytest.raises(ValueError, match="width_margin"):
+        RNGNetDetector(width_margin=-0.01, **kw)
+
+
 def test_scaled_gripper_on_scaled_scene_finds_scaled_grasps(tmp_path):
     path = tmp_path / "m.pt"
     _tiny_checkpoint(path, seed=3)

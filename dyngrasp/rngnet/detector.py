@@ -169,7 +169,9 @@ class RNGNetDetector:
     gripper gets a proportionally larger receptive field without retraining. num_centers: patches per frame.
     patch_size: S (None: the size the checkpoint was trained at). center_mode: ``auto`` (uniform inside
     ``mask`` when given, else farthest-point samples of the foreground), ``uniform`` or ``fps``. top_k: anchor
-    cells decoded per patch. collision_check: drop grasps whose fingers or palm hit the observed cloud.
+    cells decoded per patch. width_margin (m): each jaw opens this much beyond the predicted contact width
+    (the opening is clipped to the gripper's); None = w_ref / 6 (1 cm for the Panda), which scales with the
+    gripper. collision_check: drop grasps whose fingers or palm hit the observed cloud (at the opening).
     denoise: ``auto`` (estimate the depth noise of each frame, :func:`~dyngrasp.rngnet.patches.estimate_depth_noise`,
     and when it exceeds 1 mm filter the depth edge-preservingly before anything else and widen the plane-fit
     and foreground tolerances to the noise left; a clean frame is not touched), ``off``, or the
@@ -183,7 +185,8 @@ class RNGNetDetector:
     def __init__(self, checkpoint: str | Path | None = None, gripper: GripperSpec = PANDA, device: str = "cpu",
                  num_centers: int = 48, patch_size: int | None = None, center_mode: str = "auto", top_k: int = 10,
                  collision_check: bool = True, nms: bool = True, threads: int | None = 2, seed: int = 0,
-                 backend: str = "auto", max_grasps: int | None = 300, denoise: str | float = "auto") -> None:
+                 backend: str = "auto", max_grasps: int | None = 300, denoise: str | float = "auto",
+                 width_margin: float | None = None) -> None:
         if backend != "auto" and backend not in BACKENDS:
             raise ValueError(f"backend must be auto or one of {', '.join(BACKENDS)}, got {backend!r}")
         if center_mode not in CENTER_MODES:
@@ -192,6 +195,9 @@ class RNGNetDetector:
                 or (isinstance(denoise, (int, float)) and not isinstance(denoise, bool) and denoise >= 0)):
             raise ValueError(f"denoise must be 'auto', 'off' or a noise sigma >= 0 (m), got {denoise!r}")
         self.denoise = denoise
+        if width_margin is not None and not (np.isfinite(width_margin) and width_margin >= 0):
+            raise ValueError(f"width_margin must be >= 0 (m) or None, got {width_margin!r}")
+        self.width_margin = gripper.w_ref / 6.0 if width_margin is None else float(width_margin)
         if num_centers < 1:
             raise ValueError(f"num_centers must be >= 1, got {num_centers}")
         if device != "cpu" and not torch.cuda.is_available():
@@ -287,6 +293,10 @@ class RNGNetDetector:
         t2 = time.perf_counter()
         g = decode(out, c, w if self.normalise else self.trained_w_ref, self.gamma, self.beta, self.gripper,
                    self.top_k)
+        if self.width_margin > 0 and len(g):
+            g = GraspSet(g.translations, g.rotations,
+                         np.minimum(g.widths + 2.0 * self.width_margin, self.gripper.max_width), g.depths, g.scores,
+                         g.object_ids, g.frame, g.heights)
         if self.collision_check and len(g):
             # no noise margin on the boxes: shrinking them by 2x the residual noise lost AP (19.8 -> 17.8)
             ok = collision_free(g, cloud if cloud is not None else np.zeros((0, 3)), self.gripper, voxel=0.0)
