@@ -1,8 +1,8 @@
 """``HandFilter``: any grasp detector, minus the grasps whose Panda hand would hit the observed scene.
 
 Detectors check their grasps against small finger and palm boxes (``GripperSpec``), but a Franka hand
-has a 20.8 cm wide body behind the fingers, and that body is what meets the table or a neighbour in most
-failed executions (``benchmarks/physics_agreement.py``). The filter tests the hand's boxes
+has a 20.8 cm wide body behind the fingers, and that body met the table or a neighbour in most of the
+colliding executions of ``benchmarks/physics_agreement.py``. The filter tests the hand's boxes
 (:mod:`dyngrasp.panda_hand`) model-free, with nothing but the frame:
 
 1. the observed points (camera frame, 5 mm voxels) off the dominant plane (RANSAC; the table), and

@@ -14,6 +14,7 @@ per image, on camera-frame grasps:
    0.08 m), or a box corner more than 3 mm below the table top. Contacts: the flat-pad model of
    :mod:`dyngrasp.labels.pad_contacts` (first touch anywhere on each pad, the pad normal as the contact
    normal; a jaw that touches nothing is empty). It agrees with PyBullet trials of the same grasps
+   much better than graspnetAPI's, though a few points short of the targets
    (``benchmarks/physics_agreement.py``, BENCHMARKS.md).
 
    ``"graspnet"``: graspnetAPI's as published. Point-box collision / empty test of its evaluation
@@ -213,7 +214,7 @@ class Protocol:
             raise ValueError(f"empty_thresh must be >= 0, got {self.empty_thresh}")
 
 
-#: The default: the Panda that the environments simulate (agrees with physics, BENCHMARKS.md).
+#: The default: the Panda that the environments simulate (closer to physics than graspnetAPI's, BENCHMARKS.md).
 PANDA_PROTOCOL = Protocol("panda", "panda", "pad", 0)
 #: graspnetAPI's protocol as published (its evaluation gripper and central-line contacts).
 GRASPNET_PROTOCOL = Protocol("graspnet", "graspnet", "line", EMPTY_THRESH)
@@ -302,7 +303,7 @@ def eval_image(grasps: GraspSet, scene: dict[str, Any], view: int, *, protocol: 
     on image ``view`` of ``scene`` (a dict from :func:`envs.datasets.build_test_scene`).
 
     ``protocol`` (:class:`Protocol` or a name of :data:`PROTOCOLS`) says how steps 5-6 judge a grasp:
-    ``"panda"`` (default; the simulated Panda hand and its flat pads, which agrees with physics,
+    ``"panda"`` (default; the simulated Panda hand and its flat pads, closer to physics than graspnetAPI's,
     ``benchmarks/physics_agreement.py``) or ``"graspnet"`` (graspnetAPI's as published). With
     ``return_details`` also returns
     a dict with the evaluated grasps (``grasps``, camera frame, by descending confidence), their

@@ -16,7 +16,8 @@ and they touch an object wherever it sticks out furthest toward them. This model
    normal is the pad normal (``y``). Where the pad's rim (the fingertip edge, mostly) presses on a slope,
    the face normal would be the static answer, but a light object squeezed between flat pads turns and
    slides until it seats against them: in the physics trials of ``benchmarks/physics_agreement.py``
-   such grasps held as often as the others (70-95 %), so the model keeps the pad normal there too.
+   the rim grasps that the face normal failed held 58-95 % of the time, about as often as those it
+   passed (72-86 %), so the model keeps the pad normal there too.
 6. *Force closure* as graspnetAPI (Nguyen): ``alpha_i`` the angle between contact normal ``i`` and
    the line joining the contacts; in force closure at ``mu`` iff ``max(tan alpha_1, tan alpha_2) <= mu``.
    With pad normals, ``tan alpha`` is the contacts' offset across the pads over their distance apart.
