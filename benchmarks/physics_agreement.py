@@ -361,7 +361,7 @@ def report(out: dict[str, Any], args: argparse.Namespace) -> dict[str, Any]:
     chosen, detectors = out["trials"], out["args"]["detectors"]
     a = out["args"]
     add_scores(chosen, a["scenes"], a["views"])
-    sampled = a.get("protocol", "graspnet")
+    sampled = a.get("protocol")  # None: an output of the script before it had protocols
     out["tables"], series = {}, []
     for name in sorted(PROTOCOLS, key=lambda k: k != sampled):
         rows = summarize(chosen, detectors, name)

@@ -25,14 +25,21 @@ PANDA_TABLE_SINK = 0.003  # m, box corners this far below the table top still pa
 
 def panda_box_test(points: np.ndarray, translations: np.ndarray, rotations: np.ndarray, widths: np.ndarray,
                    depths: np.ndarray, table: tuple[np.ndarray, np.ndarray] | None = None,
-                   sink: float = PANDA_TABLE_SINK, chunk: int = 4_000_000) -> np.ndarray:
+                   sink: float = PANDA_TABLE_SINK, scale: float = 1.0, chunk: int = 4_000_000) -> np.ndarray:
     """Collision (N,) bool of N grasps with the Panda hand (:data:`PANDA_FINGER`, :data:`PANDA_HAND`)
     against points (P, 3), same frame: any point inside a finger box (opening ``min(w, 0.08)``) or a
     hand-body box, or, with ``table`` = (a point on the table top, its upward unit normal), any box corner
     more than ``sink`` below the table top (exact, where graspnetAPI's table points lie 8 mm apart). The
     boxes circumscribe the hand's rounded hulls: fingertips that the boxes sink 1-3 mm into the table
-    touch it in PyBullet without a collision (``benchmarks/physics_agreement.py``)."""
-    points = np.asarray(points, dtype=float).reshape(-1, 3)
+    touch it in PyBullet without a collision (``benchmarks/physics_agreement.py``). ``scale``: the hand of a
+    gripper ``scale`` times the Panda's (``gripper.max_width / 0.08``); the test runs on the scene shrunk by it,
+    so ``sink`` stays in the Panda's units."""
+    if not scale > 0:
+        raise ValueError(f"scale must be > 0, got {scale}")
+    points = np.asarray(points, dtype=float).reshape(-1, 3) / scale
+    translations, widths, depths = (np.asarray(a, dtype=float) / scale for a in (translations, widths, depths))
+    if table is not None:
+        table = (np.asarray(table[0], dtype=float) / scale, table[1])
     n = len(translations)
     collision = np.zeros(n, dtype=bool)
     if n == 0:

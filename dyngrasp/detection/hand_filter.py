@@ -53,17 +53,15 @@ class HandFilter:
         """(N,) bool: the hand of each camera-frame grasp hits the observed scene."""
         if len(grasps) == 0:
             return np.zeros(0, dtype=bool)
-        s = self.gripper.max_width / PANDA_MAX_WIDTH
         cloud = _voxel_down(deproject(frame.depth, frame.K, None), self.voxel)
         table = None
         plane = dominant_plane(cloud, np.random.default_rng(self.seed)) if len(cloud) else None
         if plane is not None:
             n, c = plane
             cloud = cloud[np.abs(cloud @ n + c) > self.plane_thresh]
-            table = (-c * n / s, n)
-        # the hand model is the Panda's: test a scaled gripper on the scene scaled by 1/s
-        return panda_box_test(cloud / s, grasps.translations / s, grasps.rotations, grasps.widths / s,
-                              grasps.depths / s, table=table, sink=self.sink)
+            table = (-c * n, n)
+        return panda_box_test(cloud, grasps.translations, grasps.rotations, grasps.widths, grasps.depths,
+                              table=table, sink=self.sink, scale=self.gripper.max_width / PANDA_MAX_WIDTH)
 
     def detect(self, frame: RGBDFrame, mask: np.ndarray | None = None) -> GraspSet:
         """The wrapped detector's grasps whose hand clears the observed scene."""

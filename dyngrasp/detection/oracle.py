@@ -107,11 +107,9 @@ class OracleDetector:
         table_z = self.scene_kw.get("table_z", 0.0)
         if table_z is not None:
             table = (transform_points(T_cam_world, np.array([[0.0, 0.0, table_z]]))[0], T_cam_world[:3, 2])
-        s = self.gripper.max_width / PANDA_MAX_WIDTH  # the hand scales with the gripper
-        if table is not None:
-            table = (table[0] / s, table[1])
-        cloud = np.concatenate(pts) / s if pts else np.zeros((0, 3))
-        return panda_box_test(cloud, g.translations / s, g.rotations, g.widths / s, g.depths / s, table=table)
+        cloud = np.concatenate(pts) if pts else np.zeros((0, 3))
+        return panda_box_test(cloud, g.translations, g.rotations, g.widths, g.depths, table=table,
+                              scale=self.gripper.max_width / PANDA_MAX_WIDTH)  # the hand scales with the gripper
 
     def _degrade(self, g: GraspSet) -> GraspSet:
         n = len(g)

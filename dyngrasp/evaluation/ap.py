@@ -53,7 +53,7 @@ from scipy.spatial import cKDTree
 from ..geometry import RGBDFrame, invert_transform, transform_points
 from ..grasps import GraspSet
 from ..grippers import GRASPNET_EVAL
-from ..panda_hand import PANDA_FINGER, PANDA_HAND, PANDA_TABLE_SINK, panda_box_test  # noqa: F401 (re-exported)
+from ..panda_hand import panda_box_test
 
 __all__ = [
     "MU_LIST", "TOP_K", "eval_image", "grasp_scores", "eval_scene", "eval_split", "precision_at_k", "gripper_box_test",

@@ -32,6 +32,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..grasps import GraspSet
+from ..panda_hand import PANDA_FINGER, PANDA_HAND, PANDA_MAX_WIDTH
 from .antipodal import MU_LIST, AntipodalResult, MeshCaster, _min_friction, _mu_of
 
 __all__ = ["PadGeometry", "PANDA_PAD", "pad_scores", "pad_arrays"]
@@ -64,9 +65,9 @@ class PadGeometry:
         return dx.ravel(), dz.ravel()
 
 
-#: The Panda's finger as PyBullet simulates it (``dyngrasp.evaluation.ap.PANDA_FINGER``): the inner face
-#: reaches 4.62 cm behind the fingertips (where the hand body begins) and is 2.1 cm tall.
-PANDA_PAD = PadGeometry(length=0.0462, height=0.021, max_opening=0.08)
+#: The Panda's finger as PyBullet simulates it (:mod:`dyngrasp.panda_hand`): the inner face reaches
+#: 4.62 cm behind the fingertips (where the hand body begins) and is 2.1 cm tall.
+PANDA_PAD = PadGeometry(length=PANDA_HAND[0][0], height=PANDA_FINGER[1], max_opening=PANDA_MAX_WIDTH)
 
 def pad_arrays(caster: MeshCaster, centres: np.ndarray, approach: np.ndarray, closing: np.ndarray,
                widths: np.ndarray, pad: PadGeometry = PANDA_PAD, mus=MU_LIST, tol: float = 1e-3,
