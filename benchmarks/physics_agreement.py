@@ -1,7 +1,8 @@
 """Does the AP metric agree with physics? Evaluated grasps executed with a free-floating Panda hand.
 
     python benchmarks/physics_agreement.py [--scenes 20] [--per-bucket 80] [--seed 0] [--protocol panda]
-        [--detectors oracle heuristic] [--single-object] [--force-limit 20] [--out out.json] [--plot out.png]
+        [--detectors oracle heuristic] [--single-object] [--approach 0] [--spawn-penetration 0.002]
+        [--force-limit 20] [--out out.json] [--plot out.png]
 
 1. *Pool*: on the first ``--scenes`` seen test scenes (:class:`envs.datasets.TestSet`, 4 views each),
    each detector (:func:`dyngrasp.evaluation.ap.make_detector`) predicts grasps per view and
@@ -13,11 +14,13 @@
    [1.0, 1.2] and -1, balanced over the detectors; the -1 bucket is split evenly into collision,
    empty (and not colliding) and force-closure failures (``no_fc``), reported separately (a kind with
    too few grasps is filled from the others).
-3. *Execute* each with :mod:`envs.gripper_trial` (approach 10 cm, close, lift 10 cm, shake +-45 degrees
-   about the approach axis, hold 1 s) in the *whole scene* (every object of the test scene at its pose,
+3. *Execute* each with :mod:`envs.gripper_trial` (the open hand placed at the grasp pose, or with
+   ``--approach D`` D m back and moved in; close, lift 10 cm, shake +-45 degrees about the approach axis,
+   hold 1 s) in the *whole scene* (every object of the test scene at its pose,
    the table; a colliding grasp meets its obstacle) or, with ``--single-object``, the target alone.
    An approach contact above ``--force-limit`` N (default 20, the Panda's collision reflex; ``0`` = off)
-   fails the grasp as ``collision`` (see :mod:`envs.gripper_trial`).
+   fails the grasp as ``collision``, as does an overlap of the open hand with any body deeper than
+   ``--spawn-penetration`` (2 mm) where it appears (see :mod:`envs.gripper_trial`).
 4. Print per bucket: n, successes, physical success % and the Wilson 95 % interval, the trials held
    after the lift whatever the collision rule (``lifted``) and the failure reasons, also per -1 kind
    and detector, for every evaluator protocol (:data:`dyngrasp.evaluation.ap.PROTOCOLS`) on the same
@@ -279,7 +282,8 @@ def plot(series: list[tuple[str, list[dict[str, Any]]]], path: str) -> None:
     ax.set_xlabel("AP evaluator's force-closure mu of the grasp (bar labels: n)")
     ax.set_ylabel("physical success (%)")
     ax.set_title("Metric vs PyBullet: free-floating Panda (close, lift 10 cm, shake +-45 deg, hold 1 s;\n"
-                 "an approach contact above the collision-reflex force fails)", fontsize=9)
+                 "a spawn overlap > limit or an approach contact above the collision-reflex force fails)",
+                 fontsize=9)
     ax.legend(fontsize=8, loc="upper center", ncol=2, frameon=False)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
@@ -302,6 +306,12 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     ap.add_argument("--force-limit", type=float, default=20.0,
                     help="N: an approach contact above it fails the grasp as 'collision' (0 = off; default 20, "
                          "the Panda's collision reflex)")
+    ap.add_argument("--approach", type=float, default=0.0,
+                    help="m: the hand starts this far back along the approach axis and moves in (default 0: it "
+                         "appears open at the grasp pose, the static test the labels make)")
+    ap.add_argument("--spawn-penetration", type=float, default=0.002,
+                    help="m: the open hand overlapping any body deeper than this where it appears fails the grasp "
+                         "as 'collision' (PyBullet's collision shapes; default 0.002; <0 = off)")
     ap.add_argument("--protocol", default="panda", choices=["panda", "graspnet"],
                     help="the evaluator protocol the pool is scored and sampled by (default panda, the AP table's)")
     ap.add_argument("--physics-hz", type=float, default=None, help="override the trial's physics rate")
@@ -316,7 +326,9 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     from envs.datasets import scene_fingerprint
     from envs.gripper_trial import TrialConfig
 
-    tcfg = TrialConfig(approach_force_limit=args.force_limit if args.force_limit > 0 else None)
+    tcfg = TrialConfig(approach_force_limit=args.force_limit if args.force_limit > 0 else None,
+                       approach_distance=args.approach,
+                       spawn_penetration_limit=args.spawn_penetration if args.spawn_penetration >= 0 else None)
     if args.physics_hz is not None:
         tcfg.physics_hz = args.physics_hz
     if args.solver_iterations is not None:
@@ -376,8 +388,45 @@ def report(out: dict[str, Any], args: argparse.Namespace) -> dict[str, Any]:
                     f"{k} {100 * w:.1f} %" for k, w in pw["weights"].items()) + f"): {100 * pw['success']:.1f} % "
                       f"(95 % CI {100 * pw['ci95'][0]:.1f}-{100 * pw['ci95'][1]:.1f} %)")
         series.append((f"protocol {name!r} ({how})", rows))
+        if name == sampled:
+            out["tables"][name]["spawn_penetration_sensitivity"] = penetration_sensitivity(
+                chosen, detectors, name, out.get("pool_counts"), out.get("trial_config", {}))
     Path(args.out).write_text(json.dumps(out, indent=1))
     plot(series, args.plot or str(Path(args.out).with_suffix(".png")))
+    return out
+
+
+SPAWN_LIMITS = (0.0, 0.001, 0.002, 0.003, 0.005, None)
+
+
+def penetration_sensitivity(chosen: list[dict], detectors: list[str], scoring: str,
+                            pool_counts: dict[str, int] | None, trial_config: dict[str, Any]) -> list[dict[str, Any]]:
+    """The table's success rates had the spawn-overlap limit been each of :data:`SPAWN_LIMITS` (m; None:
+    no limit), with the trials' other rules unchanged: a trial succeeds when its target was lifted, no
+    approach contact broke the force limit, the approach did not push the target beyond the shift limit,
+    and the hand's spawn overlap is within the limit. Printed; empty for trials from before the spawn check."""
+    if not chosen or any("spawn_penetration" not in c["trial"] for c in chosen):
+        return []
+    flim, slim = trial_config.get("approach_force_limit"), trial_config.get("approach_shift_limit")
+    out = []
+    print("\nSpawn-overlap limit sensitivity (the same trials):")
+    for lim in SPAWN_LIMITS:
+        alt = []
+        for c in chosen:
+            tr = dict(c["trial"])
+            pen = max(tr["spawn_penetration"].values(), default=0.0)
+            blocked = flim is not None and max(tr["approach_force"].values(), default=0.0) > flim
+            pushed = slim is not None and tr["target_shift"] > slim
+            tr["success"] = bool(tr["lifted"] and not blocked and not pushed and (lim is None or pen <= lim))
+            alt.append({**c, "trial": tr})
+        rows = {r["bucket"]: r for r in summarize(alt, detectors, scoring)}
+        pw = pool_weighted(list(rows.values()), pool_counts) if pool_counts else None
+        rec = {"limit_m": lim, "0.2-0.4": rows["0.2-0.4"]["success"], "-1": rows["-1"]["success"],
+               "-1_pool_weighted": pw["success"] if pw else None}
+        out.append(rec)
+        name = "none" if lim is None else f"{1000 * lim:g} mm"
+        print(f"  {name:>7}: mu 0.2-0.4 {100 * rec['0.2-0.4']:.1f} %, -1 as sampled {100 * rec['-1']:.1f} %"
+              + (f", -1 pool-weighted {100 * pw['success']:.1f} %" if pw else ""))
     return out
 
 

@@ -19,13 +19,16 @@ envs' table (top plane at world z = 0, friction 0.6, as ``envs/tasks/base.py`` b
    the hand starts ``approach_distance`` (0.10 m) back along the approach axis, then moves in a
    straight line to the grasp pose at ``approach_speed``. The trial does not stop on contact: what the
    hand touches on the way is simulated and recorded (``touched``, and the peak normal force on the
-   target, the other objects and the table in ``approach_force``).
+   target, the other objects and the table in ``approach_force``). With ``approach_distance = 0`` the
+   open hand appears at the grasp pose and there is no approach: the static test the labels make.
 4. *Close* the fingers (force limit), until they stop moving (at most ``close_time``).
 5. *Lift* 0.10 m straight up, *shake* ``shake_cycles`` sinusoidal cycles of +-45 degrees about the
    approach axis through the fingertip centre (``shake_period`` s each), then *hold* 1 s.
 6. *Success*: all of these hold.
    - No approach contact (palm or fingers, with anything: target, other object, table) above
-     ``approach_force_limit`` (20 N). Otherwise the reason is ``collision``.
+     ``approach_force_limit`` (20 N), and no overlap of the open hand, where it appeared, with any body
+     deeper than ``spawn_penetration_limit`` (2 mm; PyBullet's collision shapes). Otherwise the reason
+     is ``collision``.
    - The target touches both fingers (positive normal force on each finger link, the envs' "held"
      rule).
    - The target has risen at least ``min_rise`` (0.05 m) above where it started.
@@ -149,6 +152,9 @@ class TrialConfig:
     contact_friction: float | None = None  # effective finger-target friction (None: finger_friction x object's)
     approach_force_limit: float | None = 20.0  # N: any approach contact above it fails ("collision"); None: off
     approach_shift_limit: float | None = None  # m: the target pushed further than this in the approach fails; None: off
+    #: m: the open hand, where it appears (the grasp pose when ``approach_distance`` is 0), overlapping any
+    #: body's collision shape deeper than this fails the grasp as ``collision``; None: off
+    spawn_penetration_limit: float | None = 0.002
 
     def resolved(self) -> TrialConfig:
         cfg = load_config("clutter")
@@ -176,7 +182,9 @@ class TrialResult:
     centre after closing (negative = toward the palm);
     ``target_shift`` (m): how far the target moved during the approach; ``settle_shift`` (m): how far
     it moved while the scene settled (the grasp moves with it); ``close_shift`` (m) and ``close_turn``
-    (degrees): how far the target moved and turned while the fingers closed."""
+    (degrees): how far the target moved and turned while the fingers closed; ``spawn_penetration`` (m):
+    the deepest overlap of the open hand's collision shapes, where it appeared, with the target, the other
+    objects and the table (PyBullet's closest points, before any step)."""
 
     success: bool
     reason: str
@@ -195,6 +203,7 @@ class TrialResult:
     approach_force: dict[str, float] = field(default_factory=dict)
     approach_lag: float = 0.0
     contact_depth: list[float | None] = field(default_factory=list)
+    spawn_penetration: dict[str, float] = field(default_factory=dict)
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -323,13 +332,17 @@ class GripperTrial:
         T0[:3, 3] -= cfg.approach_distance * a
         tobj = objects[target][0]
         self._build_hand(T0, opening, self.finger_friction_for(get_object(tobj) if isinstance(tobj, str) else tobj))
+        spawn_pen = dict.fromkeys(("target", "other", "table"), 0.0)
+        for b, d in sim.penetration(HAND).items():
+            k = "target" if b == tgt else "table" if b == "table" else "other"
+            spawn_pen[k] = max(spawn_pen[k], d)
         p0 = sim.get_pose(tgt)[0]
         z0 = p0[2]
         touched = self._touched(tgt)
         start_contact = bool(touched)
         force = dict.fromkeys(("target", "other", "table"), 0.0)
         # approach
-        n = max(1, int(round(cfg.approach_distance / cfg.approach_speed / self.dt)))
+        n = int(round(cfg.approach_distance / cfg.approach_speed / self.dt))  # 0: the hand starts at the grasp
         for k in range(1, n + 1):
             T = T0.copy()
             T[:3, 3] += (k / n) * cfg.approach_distance * a
@@ -390,6 +403,8 @@ class GripperTrial:
         lifted = bool(held["hold"] and rise >= cfg.min_rise)
         lim = cfg.approach_force_limit
         blocked = lim is not None and max(force.values()) > lim
+        plim = cfg.spawn_penetration_limit
+        blocked |= plim is not None and max(spawn_pen.values()) > plim
         pushed = cfg.approach_shift_limit is not None and target_shift > cfg.approach_shift_limit
         if blocked:
             reason = "collision"
@@ -409,7 +424,7 @@ class GripperTrial:
             reason = "not_lifted"
         return TrialResult(reason == "success", reason, rise, closed_width, bool(touched), start_contact, opening,
                            held, sorted(touched), target_shift, settle_shift, close_shift, close_turn, lifted,
-                           force, lag, contact_depth)
+                           force, lag, contact_depth, spawn_pen)
 
 
 def run_trial(objects: Sequence[tuple[CatalogueObject | str, np.ndarray]] | CatalogueObject | str, t, R,

@@ -344,6 +344,20 @@ class Sim:
                 out[n] = out.get(n, 0.0) + cp[9]
         return {n: f for n, f in out.items() if f > min_force}
 
+    def penetration(self, a: str) -> dict[str, float]:
+        """Deepest interpenetration (m, > 0) of body ``a`` (any link) with each other body it overlaps,
+        from the collision shapes at their current poses (no simulation step needed)."""
+        names = {uid: n for n, uid in self._bodies.items()}
+        ua = self.body_id(a)
+        out: dict[str, float] = {}
+        for uid, n in names.items():
+            if uid == ua:
+                continue
+            for cp in self.client.getClosestPoints(bodyA=ua, bodyB=uid, distance=0.0):
+                if cp[8] < 0.0:
+                    out[n] = max(out.get(n, 0.0), -float(cp[8]))
+        return out
+
     def contact_summary(self, a: str) -> dict[tuple[int, str], float]:
         """Total normal force (N) on each (link of ``a``, other body name) pair in contact."""
         names = {uid: n for n, uid in self._bodies.items()}

@@ -76,6 +76,24 @@ def test_finger_landing_on_neighbour_is_a_collision(trial):
     assert r2.approach_force == r.approach_force  # the rule only judges, the physics is the same
 
 
+def test_at_pose_trial_needs_a_free_spawn():
+    """approach_distance = 0: the open hand appears at the grasp pose. A clean grasp is picked with no
+    approach contact; a hand placed with a finger inside a neighbour fails as collision by its spawn overlap,
+    and with the overlap limit off the same physics is reported whatever it achieved."""
+    o, T, h = _box_scene()
+    t = T[:3, 3] + [0.0, 0.0, h / 2]
+    with GripperTrial(TrialConfig(approach_distance=0.0)) as at:
+        r = at.run([(o, T)], 0, t, R_TOP, 0.06, 0.02)
+        assert r.success and max(r.spawn_penetration.values()) < 1e-3 and r.approach_force["target"] == 0.0
+        T2 = T.copy()
+        T2[1, 3] = 0.05  # a second box from y = +0.031: the +y finger (from y = +0.03 outward) is inside it
+        r2 = at.run([(o, T), (o, T2)], 0, t, R_TOP, 0.06, 0.02)
+        assert r2.reason == "collision" and r2.spawn_penetration["other"] > 0.002, r2
+    with GripperTrial(TrialConfig(approach_distance=0.0, spawn_penetration_limit=None)) as free:
+        r3 = free.run([(o, T), (o, T2)], 0, t, R_TOP, 0.06, 0.02)
+    assert r3.reason != "collision" and r3.spawn_penetration == r2.spawn_penetration
+
+
 def test_panda_collision_model_agrees_with_the_trial():
     """ap.panda_box_test (the evaluator's experimental Panda collision model) calls the neighbour grasp a
     collision and the clean one not; graspnetAPI's small gripper misses the neighbour under the hand body."""
