@@ -1,7 +1,7 @@
 """Does the AP metric agree with physics? Evaluated grasps executed with a free-floating Panda hand.
 
     python benchmarks/physics_agreement.py [--scenes 20] [--per-bucket 80] [--seed 0] [--protocol panda]
-        [--detectors oracle heuristic] [--single-object] [--approach 0] [--spawn-penetration 0.002]
+        [--detectors oracle heuristic] [--single-object] [--approach 0.10] [--spawn-penetration 0.002]
         [--force-limit 20] [--out out.json] [--plot out.png]
 
 1. *Pool*: on the first ``--scenes`` seen test scenes (:class:`envs.datasets.TestSet`, 4 views each),
@@ -14,9 +14,9 @@
    [1.0, 1.2] and -1, balanced over the detectors; the -1 bucket is split evenly into collision,
    empty (and not colliding) and force-closure failures (``no_fc``), reported separately (a kind with
    too few grasps is filled from the others).
-3. *Execute* each with :mod:`envs.gripper_trial` (the open hand placed at the grasp pose, or with
-   ``--approach D`` D m back and moved in; close, lift 10 cm, shake +-45 degrees about the approach axis,
-   hold 1 s) in the *whole scene* (every object of the test scene at its pose,
+3. *Execute* each with :mod:`envs.gripper_trial` (the open hand starts ``--approach`` 0.10 m back and
+   moves in, or with ``--approach 0`` it appears at the grasp pose; close, lift 10 cm, shake +-45 degrees
+   about the approach axis, hold 1 s) in the *whole scene* (every object of the test scene at its pose,
    the table; a colliding grasp meets its obstacle) or, with ``--single-object``, the target alone.
    An approach contact above ``--force-limit`` N (default 20, the Panda's collision reflex; ``0`` = off)
    fails the grasp as ``collision``, as does an overlap of the open hand with any body deeper than
@@ -306,9 +306,9 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     ap.add_argument("--force-limit", type=float, default=20.0,
                     help="N: an approach contact above it fails the grasp as 'collision' (0 = off; default 20, "
                          "the Panda's collision reflex)")
-    ap.add_argument("--approach", type=float, default=0.0,
-                    help="m: the hand starts this far back along the approach axis and moves in (default 0: it "
-                         "appears open at the grasp pose, the static test the labels make)")
+    ap.add_argument("--approach", type=float, default=0.10,
+                    help="m: the hand starts this far back along the approach axis and moves in (default 0.10; "
+                         "0: it appears open at the grasp pose, the static test the labels make)")
     ap.add_argument("--spawn-penetration", type=float, default=0.002,
                     help="m: the open hand overlapping any body deeper than this where it appears fails the grasp "
                          "as 'collision' (PyBullet's collision shapes; default 0.002; <0 = off)")

@@ -32,6 +32,10 @@ def add_parsers(sub: Any, positive_int: Any) -> None:
     db.add_argument("--scenes-per-shard", type=positive_int, default=4)
     db.add_argument("--seed", type=int, default=10_000, help="scene i uses env seed SEED + i")
     db.add_argument("--worker", default="0/1", help="K/N: build only shards s with s %% N == K (parallel runs)")
+    db.add_argument("--label-protocol", default="graspnet", choices=["graspnet", "panda"],
+                    help="what a good label is: graspnet (central-line mu, finger and palm boxes; default) or "
+                         "panda (flat-pad mu and no Franka-hand collision, as the AP evaluator's panda protocol)")
+    db.add_argument("--max-mu", type=float, default=0.4, help="keep labels with mu <= this (default 0.4)")
     db.add_argument("--no-progress", action="store_true")
     t = sub.add_parser("train", help="train RNGNet on a dataset folder (checkpoints, --resume, CSV log, loss PNG)")
     t.add_argument("--data", required=True, help="dataset folder of `dyngrasp data build`")
@@ -49,6 +53,8 @@ def add_parsers(sub: Any, positive_int: Any) -> None:
     t.add_argument("--threads", type=positive_int, default=2,
                    help="torch threads (default 2; use 1 when other jobs share the CPU: waiting threads spin)")
     t.add_argument("--resume", action="store_true", help="continue from OUT/last.pt")
+    t.add_argument("--init", default=None, metavar="MODEL_PT",
+                   help="fine-tune: start from this model.pt's weights and learned anchors (no anchor shifting)")
     t.add_argument("--no-progress", action="store_true")
     x = sub.add_parser("detect", help="run RNGNet on your own RGB-D images; writes grasps JSON and an overlay PNG")
     x.add_argument("--rgb", required=True, help="RGB image (PNG/JPG)")
@@ -92,7 +98,8 @@ def data_build(args: argparse.Namespace) -> int:
     except ValueError:
         raise UserError(f"--worker must be K/N with 0 <= K < N, got {args.worker!r}") from None
     res = build_dataset(args.out, args.scenes, args.views, args.scenes_per_shard, args.seed,
-                        progress=not args.no_progress, worker=(k, n))
+                        max_mu=args.max_mu, progress=not args.no_progress, worker=(k, n),
+                        label_protocol=args.label_protocol)
     print(f"data  {res['built_scenes']} scenes built ({res['images']} images, {res['labels']} labels) in "
           f"{res['wall_s']:.1f} s: {res['images_per_s']:.3f} images/s; objects in pool {res['objects']}")
     return 0
@@ -106,7 +113,9 @@ def train_cmd(args: argparse.Namespace) -> int:
     sampler, model = _sampler_for(args.ablation, args.patch_size)
     cfg = TrainConfig(args.data, args.out, steps=args.steps, images=args.images, per_image=args.per_image,
                       lr=args.lr, seed=args.seed, bf16=args.bf16, max_minutes=args.max_minutes, model=model,
-                      sampler=sampler, threads=args.threads)
+                      sampler=sampler, threads=args.threads, init=args.init)
+    if args.init and not Path(args.init).is_file():
+        raise UserError(f"--init {args.init}: no such checkpoint")
     res = train(cfg, resume=args.resume, progress=not args.no_progress)
     print(f"train  {res['steps']} steps, {res['patches']} patches in {res['wall_s'] / 60:.1f} min "
           f"({res['patches_per_s']:.1f} patches/s); wrote {res['out_dir']}/model.pt")

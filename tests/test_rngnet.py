@@ -233,6 +233,56 @@ def test_training_smoke_run_checkpoints_and_resumes(tmp_path):
     assert ck["step"] == 6 and len(ck["gamma"]) == 7
 
 
+def test_fine_tuning_starts_from_the_init_checkpoint(tmp_path):
+    _fake_dataset(tmp_path)
+    from dyngrasp.rngnet.sampler import SamplerConfig
+
+    init = tmp_path / "init.pt"
+    _tiny_checkpoint(init, seed=3)
+    net0, ck0 = load_checkpoint(init)
+    cfg = TrainConfig(str(tmp_path), str(tmp_path / "ft"), steps=1, images=1, per_image=4, warmup=1, lr=1e-9,
+                      threads=1, model=ModelConfig(width=8, embed=32), sampler=SamplerConfig(patch_size=16),
+                      init=str(init))
+    train(cfg, progress=False)
+    net1, ck1 = load_checkpoint(tmp_path / "ft" / "model.pt")
+    assert ck1["init"] == str(init) and ck1["step"] == 1
+    assert torch.equal(ck1["gamma"], ck0["gamma"])  # no anchor shifting from a learned start
+    w0 = {k: v.detach() for k, v in net0.named_parameters()}
+    w1 = {k: v.detach() for k, v in net1.named_parameters()}
+    assert max(float((w0[k] - w1[k]).abs().max()) for k in w0) < 1e-6  # one step at lr 1e-9 from the init weights
+    fresh = {k: v.detach() for k, v in RNGNet(ModelConfig(width=8, embed=32)).named_parameters()}
+    assert max(float((fresh[k] - w1[k]).abs().max()) for k in w0) > 1e-2
+    with pytest.raises(ValueError, match="differs"):
+        train(TrainConfig(str(tmp_path), str(tmp_path / "ft2"), steps=1, images=1, per_image=4, threads=1,
+                          model=ModelConfig(width=16, embed=32), sampler=SamplerConfig(patch_size=16),
+                          init=str(init)), progress=False)
+
+
+def test_panda_label_protocol_rescores_with_pads_and_drops_hand_collisions():
+    """The panda protocol's training labels: the pad-model mu, and no grasp whose hand body hits a neighbour."""
+    from dyngrasp.objects import get_object
+    from dyngrasp.rngnet.data import _panda_rescored
+
+    box = get_object("proc_box_00")  # 5.3 x 3.8 x 5.8 cm
+    h = box.dims[2]
+    T = np.eye(4)
+    T[:3, 3] = [0.5, 0.0, h / 2]
+    R_top = np.stack([[0.0, 0.0, -1.0], [0.0, 1.0, 0.0], [1.0, 0.0, 0.0]], axis=1)  # top-down, closing +y
+    R_turn = np.stack([[0.0, 0.0, -1.0], [np.sin(0.5), np.cos(0.5), 0.0], [np.cos(0.5), -np.sin(0.5), 0.0]], axis=1)
+    t = np.array([[0.5, 0.0, h], [0.5, 0.0, h]])
+    g = GraspSet(t, np.stack([R_top, R_turn]), np.array([0.06, 0.07]), np.array([0.02, 0.02]), np.ones(2),
+                 np.array([0, 0]), "camera")
+    out = _panda_rescored(g, {0: ("proc_box_00", T)}, PANDA, 0.4)
+    assert np.allclose(out.scores, [1.1 - 0.2, 1.1 - 0.4])  # parallel faces: mu 0.2; turned 29 deg: edges, 0.4
+    out = _panda_rescored(g, {0: ("proc_box_00", T)}, PANDA, 0.2)
+    assert len(out) == 1 and np.allclose(out.rotations[0], R_top)
+    # a second box 7 cm away along the closing axis sits under the hand body: the grasp is dropped
+    T2 = T.copy()
+    T2[1, 3] = 0.075
+    T2[2, 3] += 0.03
+    assert len(_panda_rescored(g[np.array([0])], {0: ("proc_box_00", T), 1: ("proc_box_00", T2)}, PANDA, 0.4)) == 0
+
+
 def test_detect_command_writes_json_and_overlay(tmp_path):
     import json
 

@@ -75,11 +75,23 @@ def training_object_pool(gripper: GripperSpec = PANDA, cache_dir: str | None = N
     return out
 
 
+LABEL_PROTOCOLS = ("graspnet", "panda")
+
+
 def _scene_labels(scene: dict[str, Any], gripper: GripperSpec, max_mu: float,
-                  cache_dir: str | None) -> tuple[np.ndarray, ...]:
+                  cache_dir: str | None, protocol: str = "graspnet") -> tuple[np.ndarray, ...]:
     """World-frame ground truth of a scene: collision-free grasps (other objects and the table), filtered to
-    depth 0.02 m, mu <= max_mu and the gripper's width. Visibility is per view (:func:`_view_labels`)."""
+    depth 0.02 m, mu <= max_mu and the gripper's width. Visibility is per view (:func:`_view_labels`).
+
+    ``protocol`` says what mu and "collision-free" mean, as the AP evaluator's protocols do:
+    ``graspnet``, the object labels' own central-line mu and the gripper's finger and palm boxes;
+    ``panda``, additionally the mu of the flat-pad contact model (:func:`dyngrasp.labels.pad_contacts.pad_scores`)
+    and no collision of the Franka hand (:func:`dyngrasp.panda_hand.panda_box_test`, fingers and hand body)
+    with any object's model points or the table."""
     from ..labels.scene_labels import scene_grasps
+
+    if protocol not in LABEL_PROTOCOLS:
+        raise ValueError(f"label protocol must be one of {', '.join(LABEL_PROTOCOLS)}, got {protocol!r}")
 
     frame = RGBDFrame(scene["rgb"][0], scene["depth"][0], scene["K"][0], np.eye(4))
     poses = {i: (str(n), np.asarray(T)) for i, (n, T) in enumerate(zip(scene["object_catalogue"],
@@ -87,10 +99,42 @@ def _scene_labels(scene: dict[str, Any], gripper: GripperSpec, max_mu: float,
     g = scene_grasps(poses, frame, gripper, table_z=0.0, visible_radius=None, cache_dir=cache_dir,
                      max_per_object=3000)
     if len(g):
-        keep = (np.abs(g.depths - LABEL_DEPTH) < 0.004) & (g.scores >= 1.1 - max_mu - 1e-6) & \
+        first_mu = max_mu if protocol == "graspnet" else 1.2  # the pad model may pass what the central line fails
+        keep = (np.abs(g.depths - LABEL_DEPTH) < 0.004) & (g.scores >= 1.1 - first_mu - 1e-6) & \
                (g.widths <= gripper.max_width)
         g = g[np.nonzero(keep)[0]]
+    if protocol == "panda" and len(g):
+        g = _panda_rescored(g, poses, gripper, max_mu)
     return g.translations, g.rotations, g.widths, g.scores
+
+
+def _panda_rescored(g, poses: dict[int, tuple[str, np.ndarray]], gripper: GripperSpec, max_mu: float):
+    """World-frame labels ``g`` (object ids set) rescored with the flat-pad mu (score 1.1 - mu, kept when
+    0 < mu <= max_mu) and without those whose Franka hand hits an object's model points or the table (z = 0)."""
+    from ..evaluation.ap import model_points
+    from ..geometry import invert_transform, transform_points
+    from ..labels.antipodal import MeshCaster
+    from ..labels.pad_contacts import pad_scores
+    from ..objects import get_object
+    from ..panda_hand import PANDA_MAX_WIDTH, panda_box_test
+
+    mu = np.full(len(g), -1.0)
+    for oid, (name, T) in poses.items():
+        idx = np.nonzero(g.object_ids == oid)[0]
+        if len(idx) == 0:
+            continue
+        go = g[idx].transformed(invert_transform(T), "object")
+        mu[idx] = pad_scores(MeshCaster(get_object(name).mesh(), name=name), go).mu
+    ok = np.nonzero((mu > 0) & (mu <= max_mu + 1e-6))[0]
+    g, mu = g[ok], mu[ok]
+    cloud = np.concatenate([transform_points(T, model_points(n)) for n, T in poses.values()])
+    table = (np.zeros(3), np.array([0.0, 0.0, 1.0]))
+    hit = panda_box_test(cloud, g.translations, g.rotations, g.widths, g.depths, table=table,
+                         scale=gripper.max_width / PANDA_MAX_WIDTH)
+    free = np.nonzero(~hit)[0]
+    g = g[free]
+    return g.__class__(g.translations, g.rotations, g.widths, g.depths, 1.1 - mu[free], g.object_ids, g.frame,
+                       g.heights)
 
 
 def _view_labels(world: tuple[np.ndarray, ...], depth: np.ndarray, K: np.ndarray, T_world_cam: np.ndarray,
@@ -140,12 +184,14 @@ def _candidates(depth: np.ndarray, seg: np.ndarray, K: np.ndarray, grasp_t: np.n
 def build_dataset(out_dir: str | os.PathLike, scenes: int = 200, views: int = 6, scenes_per_shard: int = 10,
                   seed: int = 10_000, gripper: GripperSpec = PANDA, max_mu: float = 0.4,
                   object_limit: int | None = None, cache_dir: str | None = None, width: int = 640,
-                  height: int = 360, progress: bool = True, worker: tuple[int, int] = (0, 1)) -> dict[str, Any]:
+                  height: int = 360, progress: bool = True, worker: tuple[int, int] = (0, 1),
+                  label_protocol: str = "graspnet") -> dict[str, Any]:
     """Render and label ``scenes`` training scenes (``views`` cameras each) into shards; resumable.
 
     Scene i uses env seed ``seed + i`` (the test sets use hashed seeds, so they never coincide) and
     draws its objects from :func:`training_object_pool`. ``worker=(k, n)`` builds only the shards s with
-    s % n == k (run n processes side by side). Returns a summary with images/s."""
+    s % n == k (run n processes side by side). ``label_protocol``: see :func:`_scene_labels`. Returns a
+    summary with images/s."""
     from tqdm import tqdm
 
     from envs.datasets import render_clutter_scene
@@ -161,7 +207,8 @@ def build_dataset(out_dir: str | os.PathLike, scenes: int = 200, views: int = 6,
                            f"--objects seen` first")
     cfg = {"scenes": scenes, "views": views, "scenes_per_shard": scenes_per_shard, "seed": seed,
            "gripper": gripper.name, "max_mu": max_mu, "objects": len(pool), "width": width, "height": height,
-           "distance": DISTANCE, "elevation_deg": ELEVATION_DEG, "roll_deg": ROLL_DEG}
+           "distance": DISTANCE, "elevation_deg": ELEVATION_DEG, "roll_deg": ROLL_DEG,
+           "label_protocol": label_protocol}
     meta.write_text(json.dumps({**cfg, "pool": pool}, indent=1))
     alpha = gripper.w_ref / 3.0
     k_worker, n_workers = worker
@@ -181,7 +228,7 @@ def build_dataset(out_dir: str | os.PathLike, scenes: int = 200, views: int = 6,
         for i in range(lo, hi):
             rng = np.random.default_rng(seed + i)
             scene = render_clutter_scene(pool, seed + i, lambda r, c: train_camera_poses(r, c, views), width, height)
-            world = _scene_labels(scene, gripper, max_mu, cache_dir)
+            world = _scene_labels(scene, gripper, max_mu, cache_dir, label_protocol)
             for v in range(len(scene["K"])):
                 t, R, w, sc = _view_labels(world, scene["depth"][v], scene["K"][v], scene["T_world_cam"][v])
                 uv, kind = _candidates(scene["depth"][v], scene["seg"][v], scene["K"][v], t, alpha, rng)

@@ -35,7 +35,8 @@ CHECKPOINT_FORMAT = 1
 class TrainConfig:
     """data_dir: shards of :func:`dyngrasp.rngnet.data.build_dataset`. steps: optimiser steps; each uses
     ``images`` images x ``per_image`` patches. shift_steps: anchor shifting runs every ``shift_every``
-    steps before this step. bf16: autocast the forward pass to bfloat16."""
+    steps before this step. bf16: autocast the forward pass to bfloat16. init: a ``model.pt`` to fine-tune
+    (its weights and learned anchors; no anchor shifting then; its own cost is recorded as ``init_elapsed_s``)."""
 
     data_dir: str
     out_dir: str
@@ -54,6 +55,7 @@ class TrainConfig:
     bf16: bool = False
     max_minutes: float | None = None
     reload_every: int = 250
+    init: str | None = None
     model: ModelConfig = field(default_factory=ModelConfig)
     sampler: SamplerConfig = field(default_factory=SamplerConfig)
 
@@ -121,6 +123,18 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True) -> dict
     gamma = torch.tensor(initial_anchors(cfg.model.anchors), dtype=torch.float32)
     beta = gamma.clone()
     step, elapsed = 0, 0.0
+    init_extra: dict[str, Any] = {}
+    if cfg.init:
+        from .detector import load_checkpoint
+
+        net0, ck0 = load_checkpoint(cfg.init)
+        if net0.cfg != cfg.model:
+            raise ValueError(f"--init {cfg.init}: its model {net0.cfg} differs from the configured {cfg.model}")
+        model.load_state_dict(net0.state_dict())
+        gamma, beta = ck0["gamma"].float().clone(), ck0["beta"].float().clone()
+        cfg.shift_steps = 0
+        init_extra = {"init": str(cfg.init), "init_step": int(ck0.get("step", 0)),
+                      "init_elapsed_s": float(ck0.get("elapsed_s", 0.0)) + float(ck0.get("init_elapsed_s", 0.0))}
     last = out / "last.pt"
     if resume and last.exists():
         ck = torch.load(last, map_location="cpu", weights_only=False)
@@ -189,11 +203,11 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True) -> dict
             torch.save({"model": model.state_dict(), "optimizer": opt.state_dict(), "gamma": gamma, "beta": beta,
                         "step": step, "elapsed_s": el}, out / ".last.tmp")
             (out / ".last.tmp").replace(last)
-            save_checkpoint(out / "model.pt", model, gamma, beta, cfg, step, {"elapsed_s": el})
+            save_checkpoint(out / "model.pt", model, gamma, beta, cfg, step, {"elapsed_s": el, **init_extra})
             plot_log(log_path, out / "loss.png")
     bar.close()
     el = time.perf_counter() - t_start
-    save_checkpoint(out / "model.pt", model, gamma, beta, cfg, step, {"elapsed_s": el})
+    save_checkpoint(out / "model.pt", model, gamma, beta, cfg, step, {"elapsed_s": el, **init_extra})
     plot_log(log_path, out / "loss.png")
     n = step * cfg.images * cfg.per_image
     return {"steps": step, "wall_s": el, "patches": n, "images": sampler.n_images,
