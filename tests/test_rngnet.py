@@ -166,6 +166,35 @@ def test_detector_bad_input_and_empty_frame(tmp_path):
     assert g.frame == "camera" and np.isfinite(g.scores).all() and (g.widths <= PANDA.max_width + 1e-9).all()
 
 
+def test_int8_backend_is_built_once_and_tracks_fp32(tmp_path, monkeypatch):
+    """onnx-int8: quantized on first use from the shipped calibration frames, cached by the weights, and close
+    to the fp32 network on patches of a frame it was not calibrated on."""
+    pytest.importorskip("onnxruntime")
+    monkeypatch.setenv("DYNGRASP_CACHE", str(tmp_path / "cache"))
+    path = tmp_path / "m.pt"
+    _tiny_checkpoint(path)
+    det = RNGNetDetector(checkpoint=path, num_centers=16, patch_size=16, backend="onnx-int8")
+    files = list((tmp_path / "cache" / "rngnet_int8").glob("*.onnx"))
+    assert len(files) == 1
+    mtime = files[0].stat().st_mtime_ns
+    RNGNetDetector(checkpoint=path, num_centers=16, patch_size=16, backend="onnx-int8")
+    assert files[0].stat().st_mtime_ns == mtime  # the cached model, not a rebuild
+    other = tmp_path / "m2.pt"
+    _tiny_checkpoint(other, seed=1)
+    RNGNetDetector(checkpoint=other, num_centers=16, patch_size=16, backend="onnx-int8")
+    assert len(list((tmp_path / "cache" / "rngnet_int8").glob("*.onnx"))) == 2  # keyed by the weights
+    d, rgb = _scene()
+    x = det._calibration_patches(RGBDFrame(rgb, d, K, np.eye(4)))
+    ref = RNGNetDetector(checkpoint=path, num_centers=16, patch_size=16, backend="onnx")._forward(torch.from_numpy(x))
+    q = det._forward(torch.from_numpy(x))
+    for k in ("theta_logits", "log_widths", "anchor_logits"):  # a random tiny net: loose, but a wrong scale fails
+        err = float((q[k] - ref[k]).abs().max() / ref[k].abs().max())
+        corr = float(np.corrcoef(q[k].numpy().ravel(), ref[k].numpy().ravel())[0, 1])
+        assert err < 0.3 and corr > 0.95, (k, err, corr)
+    g = det.detect(RGBDFrame(rgb, d, K, np.eye(4)))
+    assert g.frame == "camera" and np.isfinite(g.scores).all()
+
+
 def test_width_margin_opens_each_jaw_beyond_the_predicted_width(tmp_path):
     """The opening is the predicted width + 2 x width_margin, clipped to the gripper's; the default margin is
     w_ref / 6 (1 cm for the Panda); a negative margin is refused."""

@@ -35,7 +35,7 @@ from .train import CHECKPOINT_FORMAT
 __all__ = ["RNGNetDetector", "default_checkpoint", "load_checkpoint", "CheckpointError", "make_forward", "BACKENDS"]
 
 CENTER_MODES = ("auto", "uniform", "fps")
-BACKENDS = ("eager", "channels-last", "bf16", "torchscript", "torchscript-bf16", "onnx")
+BACKENDS = ("eager", "channels-last", "bf16", "torchscript", "torchscript-bf16", "onnx", "onnx-int8")
 OUTPUTS = ("theta_logits", "theta_offsets", "log_widths", "anchor_logits", "anchor_offsets")
 
 
@@ -51,37 +51,46 @@ class _Flat(torch.nn.Module):
         return o["theta_logits"], o["theta_offsets"], o["log_widths"], o["anchor_logits"], o["anchor_offsets"]
 
 
-def make_forward(net: RNGNet, backend: str, patch_size: int = 32):
+def make_forward(net: RNGNet, backend: str, patch_size: int = 32, make_patches=None):
     """A function patches (N, 6, S, S) -> the decoder's outputs (float32 dict), for one inference backend:
     ``eager`` (fp32), ``channels-last`` (fp32, NHWC), ``bf16`` (channels-last, bfloat16 autocast),
     ``torchscript`` / ``torchscript-bf16`` (traced and frozen), ``onnx`` (ONNX Runtime, fp32, torch's thread count,
-    no spinning)."""
+    no spinning), ``onnx-int8`` (ONNX Runtime, the int8 model of :mod:`dyngrasp.rngnet.quantize`, built and cached
+    on first use from the calibration frames cut by ``make_patches(frame) -> (N, 6, S, S)``)."""
     if backend not in BACKENDS:
         raise ValueError(f"backend must be one of {', '.join(BACKENDS)}, got {backend!r}")
     net = net.eval()
     flat = _Flat(net).eval()
     example = torch.zeros(8, 6, patch_size, patch_size)
-    if backend == "onnx":
+    if backend in ("onnx", "onnx-int8"):
         import io
 
         try:
             import onnxruntime as ort
         except ImportError as e:
-            raise ValueError("backend 'onnx' needs onnxruntime: pip install 'dyngrasp[speed]'") from e
+            raise ValueError(f"backend {backend!r} needs onnxruntime: pip install 'dyngrasp[speed]'") from e
         import warnings
 
-        buf = io.BytesIO()
-        with warnings.catch_warnings():  # the gate's shape test is constant for one patch size
-            warnings.simplefilter("ignore")
-            torch.onnx.export(flat, example, buf, input_names=["patches"], output_names=list(OUTPUTS),
-                              dynamic_axes={"patches": {0: "n"}, **{k: {0: "n"} for k in OUTPUTS}}, dynamo=False)
+        if backend == "onnx-int8":
+            from .quantize import int8_model_path
+
+            if make_patches is None:
+                raise ValueError("backend 'onnx-int8' needs make_patches (RNGNetDetector passes its own)")
+            model = int8_model_path(net, patch_size, make_patches).read_bytes()
+        else:
+            buf = io.BytesIO()
+            with warnings.catch_warnings():  # the gate's shape test is constant for one patch size
+                warnings.simplefilter("ignore")
+                torch.onnx.export(flat, example, buf, input_names=["patches"], output_names=list(OUTPUTS),
+                                  dynamic_axes={"patches": {0: "n"}, **{k: {0: "n"} for k in OUTPUTS}}, dynamo=False)
+            model = buf.getvalue()
         opts = ort.SessionOptions()
         opts.intra_op_num_threads = max(torch.get_num_threads(), 1)
         opts.inter_op_num_threads = 1
         # no busy-waiting between runs: spinning workers steal the core that the NumPy stages (and, in the closed
         # loop, the simulator) need; on the shared 2-core machine S=32 ran 198 -> 134 ms with spinning off
         opts.add_session_config_entry("session.intra_op.allow_spinning", "0")
-        sess = ort.InferenceSession(buf.getvalue(), opts, providers=["CPUExecutionProvider"])
+        sess = ort.InferenceSession(model, opts, providers=["CPUExecutionProvider"])
 
         def fwd_onnx(x: torch.Tensor) -> dict[str, torch.Tensor]:
             res = sess.run(None, {"patches": x.numpy()})
@@ -229,7 +238,27 @@ class RNGNetDetector:
         self.last_timing: dict[str, float] = {}
 
     def _make_forward(self, backend: str):
-        return make_forward(self.net, backend, self.patch_size)
+        return make_forward(self.net, backend, self.patch_size, self._calibration_patches)
+
+    def _calibration_patches(self, frame: RGBDFrame) -> np.ndarray:
+        """The patches (N, 6, S, S) this detector cuts from ``frame`` (foreground samples; int8 calibration)."""
+        depth, noise = self.preprocess(frame)
+        if not (depth > 0).any():
+            return np.zeros((0, 6, self.patch_size, self.patch_size), np.float32)
+        cloud = self._cloud(depth, frame.K)
+        c = foreground_centres(depth, frame.K, None, self.num_centers, np.random.default_rng(self.seed),
+                               self.gripper.w_ref, noise=noise, cloud=cloud)
+        if len(c) == 0:
+            return np.zeros((0, 6, self.patch_size, self.patch_size), np.float32)
+        return self._patches(frame.rgb, depth, frame.K, c)
+
+    def _patches(self, rgb: np.ndarray, depth: np.ndarray, K: np.ndarray, c: np.ndarray) -> np.ndarray:
+        """The network input (M, 6, S, S) at camera-frame centres ``c`` (M, 3)."""
+        x = gather_patches(rgb, depth, K, c, self.gripper.w_ref, self.patch_size, adaptive=self.adaptive,
+                           fixed_side_px=self.fixed_side_px)
+        if not self.normalise:
+            x[:, 3:] *= self.gripper.w_ref / self.trained_w_ref
+        return x
 
     # ------------------------------------------------------------------ steps
     def preprocess(self, frame: RGBDFrame) -> tuple[np.ndarray, float]:
@@ -283,10 +312,7 @@ class RNGNetDetector:
         if (c[:, 2] <= 0).any():
             raise ValueError("patch centres must lie in front of the camera (z > 0)")
         w = self.gripper.w_ref
-        x = gather_patches(frame.rgb, depth, K, c, w, self.patch_size, adaptive=self.adaptive,
-                           fixed_side_px=self.fixed_side_px)
-        if not self.normalise:
-            x[:, 3:] *= w / self.trained_w_ref
+        x = self._patches(frame.rgb, depth, K, c)
         t1 = time.perf_counter()
         out = self._forward(torch.from_numpy(x).to(self.device))
         out = {k: v.cpu() for k, v in out.items()}

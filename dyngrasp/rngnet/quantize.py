@@ -1,0 +1,148 @@
+"""int8 RNGNet for ONNX Runtime: static QDQ quantization calibrated on real patches, cached on disk.
+
+The network is exported to ONNX (fp32), then ONNX Runtime's ``quantize_static`` turns it into an int8
+QDQ model: per-channel int8 weights, uint8 activations with MinMax ranges from calibration patches.
+The patches come from the calibration frames shipped beside the checkpoint
+(``checkpoints/calibration_frames.npz``: training-distribution RGB-D images of seen objects, never
+test scenes), cut by the detector's own pipeline (centres, depth-adaptive patches, NGS).
+
+Only the convolutions of the four residual stages are quantized (:data:`INT8_PARTS`). Everything that
+sees the full-resolution input stays fp32: the 1x1 embeddings of raw RGB and NGS XYZ, the 5x5 stem and
+the Point-wise Gates, and so do the heads after the pooled feature (the anchor head is conditioned on the
+arg-max theta, so one flipped bin changes all its outputs). On the validation scenes, quantizing the stem
+and gates as well cost 0.5-1.5 AP, and quantizing everything 0.7-1.1 AP; the stages alone cost 0.1
+(BENCHMARKS.md).
+
+The quantized model is cached as ``<cache root>/rngnet_int8/<key>.onnx``, keyed by the checkpoint's
+weights, the patch size, the calibration frames and this module's settings, so it is built once (a few
+seconds) per checkpoint and size.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import io
+import os
+import tempfile
+import warnings
+from collections.abc import Callable
+from importlib import resources
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from ..geometry import RGBDFrame
+
+__all__ = ["calibration_frames", "int8_model_path", "quantize_network", "INT8_PARTS", "CALIBRATION_FILE"]
+
+#: the ONNX Conv nodes quantized are those whose name holds one of these (see the module doc)
+INT8_PARTS = ("/stages.",)
+CALIBRATION_FILE = "calibration_frames.npz"
+_VERSION = 1  # bump when the quantization recipe changes: cached models are rebuilt
+
+
+def calibration_frames(path: str | Path | None = None) -> list[RGBDFrame]:
+    """The shipped calibration frames (or those in ``path``: an ``.npz`` with ``rgb`` (I, H, W, 3) uint8,
+    ``depth`` (I, H, W) metres, ``K`` (I, 3, 3))."""
+    p = Path(path) if path is not None else Path(str(resources.files("dyngrasp.rngnet") / "checkpoints"
+                                                     / CALIBRATION_FILE))
+    if not p.exists():
+        raise FileNotFoundError(f"int8 calibration frames not found: {p}")
+    with np.load(p) as d:
+        return [RGBDFrame(d["rgb"][i], d["depth"][i].astype(np.float32), d["K"][i].astype(float), np.eye(4))
+                for i in range(len(d["K"]))]
+
+
+def _cache_dir() -> Path:
+    root = os.environ.get("DYNGRASP_CACHE")
+    if not root:
+        import platformdirs
+
+        root = platformdirs.user_cache_dir("dyngrasp")
+    return Path(root).expanduser() / "rngnet_int8"
+
+
+def _key(net: torch.nn.Module, patch_size: int, calib: Path) -> str:
+    h = hashlib.sha1(f"v{_VERSION}/S{patch_size}/{INT8_PARTS}".encode())
+    for k, v in net.state_dict().items():
+        h.update(k.encode())
+        h.update(v.detach().cpu().numpy().tobytes())
+    h.update(calib.read_bytes())
+    return h.hexdigest()[:20]
+
+
+def _export_fp32(net: torch.nn.Module, patch_size: int, path: Path) -> None:
+    from .detector import OUTPUTS, _Flat
+
+    buf = io.BytesIO()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        axes = {"patches": {0: "n"}, **{k: {0: "n"} for k in OUTPUTS}}
+        torch.onnx.export(_Flat(net).eval(), torch.zeros(8, 6, patch_size, patch_size), buf, input_names=["patches"],
+                          output_names=list(OUTPUTS), dynamic_axes=axes, dynamo=False)
+    path.write_bytes(buf.getvalue())
+
+
+def quantize_network(net: torch.nn.Module, patch_size: int, patches: list[np.ndarray], out: str | Path) -> Path:
+    """Write the int8 QDQ model of ``net`` at ``patch_size``, calibrated on ``patches`` (a list of (N, 6, S, S)
+    float arrays, one ONNX Runtime calibration batch each), to ``out``."""
+    import logging
+
+    import onnx
+    from onnxruntime.quantization import (
+        CalibrationDataReader,
+        CalibrationMethod,
+        QuantFormat,
+        QuantType,
+        quantize_static,
+    )
+    from onnxruntime.quantization.shape_inference import quant_pre_process
+
+    if not patches or any(p.ndim != 4 or p.shape[1:] != (6, patch_size, patch_size) for p in patches):
+        raise ValueError(f"calibration patches must be a non-empty list of (N, 6, {patch_size}, {patch_size}) arrays")
+
+    class _Reader(CalibrationDataReader):
+        def __init__(self) -> None:
+            self._it = iter([{"patches": np.ascontiguousarray(p, dtype=np.float32)} for p in patches])
+
+        def get_next(self):
+            return next(self._it, None)
+
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    with tempfile.TemporaryDirectory() as tmp:
+        fp32, pre = Path(tmp) / "fp32.onnx", Path(tmp) / "pre.onnx"
+        _export_fp32(net, patch_size, fp32)
+        quant_pre_process(str(fp32), str(pre))
+        keep = [n.name for n in onnx.load(str(pre)).graph.node
+                if n.op_type == "Conv" and not any(k in n.name for k in INT8_PARTS)]
+        level = logging.getLogger().level
+        logging.getLogger().setLevel(logging.ERROR)  # per-tensor notes on the 1-D weights of the fp32 heads
+        try:
+            tmp_out = Path(tmp) / "int8.onnx"
+            quantize_static(str(pre), str(tmp_out), _Reader(), quant_format=QuantFormat.QDQ, per_channel=True,
+                            activation_type=QuantType.QUInt8, weight_type=QuantType.QInt8,
+                            op_types_to_quantize=["Conv"], nodes_to_exclude=keep,
+                            calibrate_method=CalibrationMethod.MinMax)
+        finally:
+            logging.getLogger().setLevel(level)
+        tmp_copy = out.with_name(f".{out.name}.{os.getpid()}.tmp")
+        tmp_copy.write_bytes(tmp_out.read_bytes())
+        tmp_copy.replace(out)
+    return out
+
+
+def int8_model_path(net: torch.nn.Module, patch_size: int, make_patches: Callable[[RGBDFrame], np.ndarray],
+                    calib: str | Path | None = None) -> Path:
+    """The cached int8 model of ``net`` at ``patch_size`` (built on first use): ``make_patches(frame)`` cuts
+    the detector's patches (N, 6, S, S) from each calibration frame."""
+    calib_path = Path(calib) if calib is not None else Path(str(resources.files("dyngrasp.rngnet") / "checkpoints"
+                                                                  / CALIBRATION_FILE))
+    if not calib_path.exists():
+        raise FileNotFoundError(f"int8 calibration frames not found: {calib_path}")
+    path = _cache_dir() / f"{_key(net, patch_size, calib_path)}.onnx"
+    if not path.exists():
+        patches = [make_patches(f) for f in calibration_frames(calib_path)]
+        quantize_network(net, patch_size, [p for p in patches if len(p)], path)
+    return path
