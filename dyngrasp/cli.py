@@ -145,7 +145,8 @@ def build_parser() -> argparse.ArgumentParser:
     lbb.add_argument("--no-progress", action="store_true", help="no progress bar")
     ap = sub.add_parser("eval-ap", help="GraspNet-style AP of a grasp detector on the cached RGB-D test scenes")
     ap.add_argument("--detector", required=True, choices=list(DETECTORS), help="detector")
-    ap.add_argument("--split", default="seen", choices=["seen", "similar", "novel", "all"], help="test split")
+    ap.add_argument("--split", default="seen", choices=["seen", "similar", "novel", "all", "val"],
+                    help="test split, or val: seen-object validation scenes for tuning (not test scenes)")
     ap.add_argument("--scenes", type=_positive_int, default=30, help="scenes per split (default 30, 4 views each)")
     ap.add_argument("--seed", type=int, default=0, help="detector seed (random, heuristic)")
     ap.add_argument("--out", help="write the result (JSON) here")

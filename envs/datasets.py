@@ -36,9 +36,13 @@ import numpy as np
 from dyngrasp.geometry import intrinsics_from_fov, look_at, pose_to_matrix
 
 __all__ = ["build_test_scene", "TestSet", "scene_seed", "scene_fingerprint", "cache_root", "TEST_SPLITS",
-           "FORMAT_VERSION", "render_clutter_scene"]
+           "VAL_SPLIT", "FORMAT_VERSION", "render_clutter_scene"]
 
 TEST_SPLITS = ("seen", "similar", "novel")
+#: validation scenes for tuning (seen objects, env seed VAL_SEED + i, the test cameras): never the test scenes,
+#: never the training scenes (env seeds 10000 + i of :func:`dyngrasp.rngnet.data.build_dataset`)
+VAL_SPLIT = "val"
+VAL_SEED = 20_000
 FORMAT_VERSION = 1  # bump when the scene content changes: old cache files are then ignored
 WIDTH, HEIGHT, FOV_Y_DEG = 640, 360, 50.0
 NEAR, FAR = 0.05, 3.0  # m
@@ -49,7 +53,10 @@ TARGET_JITTER = 0.03  # m, look-at point around the workspace centre (x, y)
 
 
 def scene_seed(split: str, scene_index: int) -> int:
-    """Env seed of a test scene: a stable hash of split and index (same on every machine)."""
+    """Env seed of a test scene: a stable hash of split and index (same on every machine); for the
+    validation split ``VAL_SEED + scene_index``."""
+    if split == VAL_SPLIT:
+        return VAL_SEED + int(scene_index)
     return zlib.crc32(f"dyngrasp-testset/{split}/{int(scene_index)}".encode()) & 0x7FFFFFFF
 
 
@@ -104,12 +111,13 @@ def _camera_poses(rng: np.random.Generator, centre: np.ndarray, views: int) -> l
 def build_test_scene(split: str, scene_index: int, views: int = 4, width: int = WIDTH,
                      height: int = HEIGHT) -> dict[str, Any]:
     """Build test scene ``scene_index`` of ``split`` (``seen``/``similar``/``novel``); see the module doc."""
-    if split not in TEST_SPLITS:
-        raise ValueError(f"unknown test split {split!r}; expected one of {', '.join(TEST_SPLITS)}")
+    if split not in (*TEST_SPLITS, VAL_SPLIT):
+        raise ValueError(f"unknown test split {split!r}; expected one of {', '.join(TEST_SPLITS)} or {VAL_SPLIT}")
     if views < 1:
         raise ValueError(f"views must be >= 1, got {views}")
     seed = scene_seed(split, scene_index)
-    scene = render_clutter_scene(split, seed, lambda rng, centre: _camera_poses(rng, centre, views), width, height)
+    objects = "seen" if split == VAL_SPLIT else split
+    scene = render_clutter_scene(objects, seed, lambda rng, centre: _camera_poses(rng, centre, views), width, height)
     scene.update(split=split, index=int(scene_index))
     return scene
 
@@ -193,8 +201,8 @@ class TestSet:
 
     def __init__(self, split: str, root: str | Path | None = None, scenes: int = 30, views: int = 4,
                  width: int = WIDTH, height: int = HEIGHT) -> None:
-        if split not in TEST_SPLITS:
-            raise ValueError(f"unknown test split {split!r}; expected one of {', '.join(TEST_SPLITS)}")
+        if split not in (*TEST_SPLITS, VAL_SPLIT):
+            raise ValueError(f"unknown test split {split!r}; expected one of {', '.join(TEST_SPLITS)} or {VAL_SPLIT}")
         if scenes < 1:
             raise ValueError(f"scenes must be >= 1, got {scenes}")
         self.split, self.scenes, self.views, self.width, self.height = split, int(scenes), int(views), width, height

@@ -156,6 +156,18 @@ def test_test_scene_deterministic_and_cached(small_scene):
     assert ((el > 33) & (el < 77)).all()
 
 
+def test_validation_split_is_seen_objects_on_its_own_seeds(tmp_path):
+    from dyngrasp.objects import object_names
+    from envs.datasets import TEST_SPLITS, TestSet, scene_seed
+
+    v = TestSet("val", root=tmp_path, scenes=1, views=1, width=64, height=36)[0]
+    assert v["seed"] == scene_seed("val", 0) == 20_000 and v["split"] == "val"
+    assert set(v["object_catalogue"]) <= set(object_names("seen"))
+    assert all(scene_seed(s, i) != scene_seed("val", j) for s in TEST_SPLITS for i in range(30) for j in range(30))
+    with pytest.raises(ValueError, match="unknown test split"):
+        TestSet("train")
+
+
 def _frame(depth: np.ndarray) -> RGBDFrame:
     h, w = depth.shape
     return RGBDFrame(np.zeros((h, w, 3), np.uint8), depth, intrinsics_from_fov(w, h, 50.0),

@@ -479,10 +479,10 @@ def eval_split(detector: Any, split: str, scenes: int = 30, *, views: int = 4, r
     ``detect_s``), ``testset`` (the scene fingerprint per split), ``wall_time_s`` and ``detect_time_s``."""
     from tqdm import tqdm
 
-    from envs.datasets import TEST_SPLITS, TestSet
+    from envs.datasets import TEST_SPLITS, VAL_SPLIT, TestSet
 
-    if split != "all" and split not in TEST_SPLITS:
-        raise ValueError(f"unknown split {split!r}; expected one of {', '.join(TEST_SPLITS)}, all")
+    if split != "all" and split not in (*TEST_SPLITS, VAL_SPLIT):
+        raise ValueError(f"unknown split {split!r}; expected one of {', '.join(TEST_SPLITS)}, all, {VAL_SPLIT}")
     name = detector if isinstance(detector, str) else getattr(detector, "name", type(detector).__name__)
     det = make_detector(detector) if isinstance(detector, str) else detector
     protocol = get_protocol(protocol)

@@ -84,9 +84,13 @@ def _export_fp32(net: torch.nn.Module, patch_size: int, path: Path) -> None:
     path.write_bytes(buf.getvalue())
 
 
-def quantize_network(net: torch.nn.Module, patch_size: int, patches: list[np.ndarray], out: str | Path) -> Path:
+def quantize_network(net: torch.nn.Module, patch_size: int, patches: list[np.ndarray], out: str | Path,
+                     parts: tuple[str, ...] = INT8_PARTS, all_ops: bool = False) -> Path:
     """Write the int8 QDQ model of ``net`` at ``patch_size``, calibrated on ``patches`` (a list of (N, 6, S, S)
-    float arrays, one ONNX Runtime calibration batch each), to ``out``."""
+    float arrays, one ONNX Runtime calibration batch each), to ``out``. ``parts``: the Conv nodes whose name
+    holds one of these are quantized (``("",)``: every Conv); ``all_ops``: quantize every operator ONNX
+    Runtime can (``parts`` ignored). The defaults are the detector's recipe; the others are for
+    ``benchmarks/rngnet_int8.py``."""
     import logging
 
     import onnx
@@ -115,15 +119,15 @@ def quantize_network(net: torch.nn.Module, patch_size: int, patches: list[np.nda
         fp32, pre = Path(tmp) / "fp32.onnx", Path(tmp) / "pre.onnx"
         _export_fp32(net, patch_size, fp32)
         quant_pre_process(str(fp32), str(pre))
-        keep = [n.name for n in onnx.load(str(pre)).graph.node
-                if n.op_type == "Conv" and not any(k in n.name for k in INT8_PARTS)]
+        keep = [] if all_ops else [n.name for n in onnx.load(str(pre)).graph.node
+                                   if n.op_type == "Conv" and not any(k in n.name for k in parts)]
         level = logging.getLogger().level
         logging.getLogger().setLevel(logging.ERROR)  # per-tensor notes on the 1-D weights of the fp32 heads
         try:
             tmp_out = Path(tmp) / "int8.onnx"
             quantize_static(str(pre), str(tmp_out), _Reader(), quant_format=QuantFormat.QDQ, per_channel=True,
                             activation_type=QuantType.QUInt8, weight_type=QuantType.QInt8,
-                            op_types_to_quantize=["Conv"], nodes_to_exclude=keep,
+                            op_types_to_quantize=None if all_ops else ["Conv"], nodes_to_exclude=keep,
                             calibrate_method=CalibrationMethod.MinMax)
         finally:
             logging.getLogger().setLevel(level)
