@@ -32,7 +32,8 @@ from .patches import (
 )
 from .train import CHECKPOINT_FORMAT
 
-__all__ = ["RNGNetDetector", "default_checkpoint", "load_checkpoint", "CheckpointError", "make_forward", "BACKENDS"]
+__all__ = ["RNGNetDetector", "default_checkpoint", "load_checkpoint", "CheckpointError", "make_forward", "BACKENDS",
+           "export_onnx"]
 
 CENTER_MODES = ("auto", "uniform", "fps")
 BACKENDS = ("eager", "channels-last", "bf16", "torchscript", "torchscript-bf16", "onnx", "onnx-int8")
@@ -51,6 +52,20 @@ class _Flat(torch.nn.Module):
         return o["theta_logits"], o["theta_offsets"], o["log_widths"], o["anchor_logits"], o["anchor_offsets"]
 
 
+def export_onnx(net: RNGNet, patch_size: int) -> bytes:
+    """The fp32 ONNX model of ``net`` (input ``patches`` (n, 6, S, S), the :data:`OUTPUTS`, dynamic n)."""
+    import io
+    import warnings
+
+    buf = io.BytesIO()
+    with warnings.catch_warnings():  # the gate's shape test is constant for one patch size
+        warnings.simplefilter("ignore")
+        torch.onnx.export(_Flat(net.eval()).eval(), torch.zeros(8, 6, patch_size, patch_size), buf,
+                          input_names=["patches"], output_names=list(OUTPUTS),
+                          dynamic_axes={"patches": {0: "n"}, **{k: {0: "n"} for k in OUTPUTS}}, dynamo=False)
+    return buf.getvalue()
+
+
 def make_forward(net: RNGNet, backend: str, patch_size: int = 32, make_patches=None):
     """A function patches (N, 6, S, S) -> the decoder's outputs (float32 dict), for one inference backend:
     ``eager`` (fp32), ``channels-last`` (fp32, NHWC), ``bf16`` (channels-last, bfloat16 autocast),
@@ -63,14 +78,10 @@ def make_forward(net: RNGNet, backend: str, patch_size: int = 32, make_patches=N
     flat = _Flat(net).eval()
     example = torch.zeros(8, 6, patch_size, patch_size)
     if backend in ("onnx", "onnx-int8"):
-        import io
-
         try:
             import onnxruntime as ort
         except ImportError as e:
             raise ValueError(f"backend {backend!r} needs onnxruntime: pip install 'dyngrasp[speed]'") from e
-        import warnings
-
         if backend == "onnx-int8":
             from .quantize import int8_model_path
 
@@ -78,12 +89,7 @@ def make_forward(net: RNGNet, backend: str, patch_size: int = 32, make_patches=N
                 raise ValueError("backend 'onnx-int8' needs make_patches (RNGNetDetector passes its own)")
             model = int8_model_path(net, patch_size, make_patches).read_bytes()
         else:
-            buf = io.BytesIO()
-            with warnings.catch_warnings():  # the gate's shape test is constant for one patch size
-                warnings.simplefilter("ignore")
-                torch.onnx.export(flat, example, buf, input_names=["patches"], output_names=list(OUTPUTS),
-                                  dynamic_axes={"patches": {0: "n"}, **{k: {0: "n"} for k in OUTPUTS}}, dynamo=False)
-            model = buf.getvalue()
+            model = export_onnx(net, patch_size)
         opts = ort.SessionOptions()
         opts.intra_op_num_threads = max(torch.get_num_threads(), 1)
         opts.inter_op_num_threads = 1

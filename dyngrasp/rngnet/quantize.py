@@ -21,10 +21,8 @@ seconds) per checkpoint and size.
 from __future__ import annotations
 
 import hashlib
-import io
 import os
 import tempfile
-import warnings
 from collections.abc import Callable
 from importlib import resources
 from pathlib import Path
@@ -72,18 +70,6 @@ def _key(net: torch.nn.Module, patch_size: int, calib: Path) -> str:
     return h.hexdigest()[:20]
 
 
-def _export_fp32(net: torch.nn.Module, patch_size: int, path: Path) -> None:
-    from .detector import OUTPUTS, _Flat
-
-    buf = io.BytesIO()
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        axes = {"patches": {0: "n"}, **{k: {0: "n"} for k in OUTPUTS}}
-        torch.onnx.export(_Flat(net).eval(), torch.zeros(8, 6, patch_size, patch_size), buf, input_names=["patches"],
-                          output_names=list(OUTPUTS), dynamic_axes=axes, dynamo=False)
-    path.write_bytes(buf.getvalue())
-
-
 def quantize_network(net: torch.nn.Module, patch_size: int, patches: list[np.ndarray], out: str | Path,
                      parts: tuple[str, ...] = INT8_PARTS, all_ops: bool = False) -> Path:
     """Write the int8 QDQ model of ``net`` at ``patch_size``, calibrated on ``patches`` (a list of (N, 6, S, S)
@@ -103,6 +89,8 @@ def quantize_network(net: torch.nn.Module, patch_size: int, patches: list[np.nda
     )
     from onnxruntime.quantization.shape_inference import quant_pre_process
 
+    from .detector import export_onnx
+
     if not patches or any(p.ndim != 4 or p.shape[1:] != (6, patch_size, patch_size) for p in patches):
         raise ValueError(f"calibration patches must be a non-empty list of (N, 6, {patch_size}, {patch_size}) arrays")
 
@@ -117,7 +105,7 @@ def quantize_network(net: torch.nn.Module, patch_size: int, patches: list[np.nda
     out.parent.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory() as tmp:
         fp32, pre = Path(tmp) / "fp32.onnx", Path(tmp) / "pre.onnx"
-        _export_fp32(net, patch_size, fp32)
+        fp32.write_bytes(export_onnx(net, patch_size))
         quant_pre_process(str(fp32), str(pre))
         keep = [] if all_ops else [n.name for n in onnx.load(str(pre)).graph.node
                                    if n.op_type == "Conv" and not any(k in n.name for k in parts)]
