@@ -8,8 +8,8 @@ the first ``--scenes`` validation scenes (``TestSet("val")``: seen objects, neve
 with :class:`dyngrasp.detection.HandFilter`, under the AP evaluator's default protocol. ``onnx`` and
 ``bf16`` are the detector's backends; ``int8-*`` are ONNX Runtime int8 models of
 :func:`dyngrasp.rngnet.quantize.quantize_network` calibrated on the shipped calibration frames:
-``stages`` (the residual stages' convolutions: the ``onnx-int8`` backend), ``stages-stem`` (and the
-stem), ``convs`` (every convolution) and ``all`` (every operator). Prints AP / AP0.8 / AP0.4 and the
+``stages`` (the residual stages' convolutions), ``stages-stem`` (and the stem), ``convs`` (every
+convolution: the ``onnx-int8`` backend) and ``all`` (every operator). Prints AP / AP0.8 / AP0.4 and the
 median network time per frame; the times come from one process, so compare them as ratios.
 """
 
@@ -24,7 +24,7 @@ import numpy as np
 import torch
 
 RECIPES = {"int8-stages": {"parts": ("/stages.",)}, "int8-stages-stem": {"parts": ("/stages.", "/stem/")},
-           "int8-convs": {"parts": ("",)}, "int8-all": {"all_ops": True}}
+           "int8-convs": {"parts": ("",)}, "int8-all": {"all_ops": True}}  # int8-convs: the onnx-int8 backend
 
 
 class _Timed:

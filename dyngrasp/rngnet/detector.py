@@ -247,12 +247,15 @@ class RNGNetDetector:
         return make_forward(self.net, backend, self.patch_size, self._calibration_patches)
 
     def _calibration_patches(self, frame: RGBDFrame) -> np.ndarray:
-        """The patches (N, 6, S, S) this detector cuts from ``frame`` (foreground samples; int8 calibration)."""
+        """The patches (N, 6, S, S) this detector cuts around ``CALIBRATION_CENTRES`` foreground samples of
+        ``frame`` (int8 calibration)."""
+        from .quantize import CALIBRATION_CENTRES
+
         depth, noise = self.preprocess(frame)
         if not (depth > 0).any():
             return np.zeros((0, 6, self.patch_size, self.patch_size), np.float32)
         cloud = self._cloud(depth, frame.K)
-        c = foreground_centres(depth, frame.K, None, self.num_centers, np.random.default_rng(self.seed),
+        c = foreground_centres(depth, frame.K, None, CALIBRATION_CENTRES, np.random.default_rng(0),
                                self.gripper.w_ref, noise=noise, cloud=cloud)
         if len(c) == 0:
             return np.zeros((0, 6, self.patch_size, self.patch_size), np.float32)

@@ -6,12 +6,11 @@ The patches come from the calibration frames shipped beside the checkpoint
 (``checkpoints/calibration_frames.npz``: training-distribution RGB-D images of seen objects, never
 test scenes), cut by the detector's own pipeline (centres, depth-adaptive patches, NGS).
 
-Only the convolutions of the four residual stages are quantized (:data:`INT8_PARTS`). Everything that
-sees the full-resolution input stays fp32: the 1x1 embeddings of raw RGB and NGS XYZ, the 5x5 stem and
-the Point-wise Gates, and so do the heads after the pooled feature (the anchor head is conditioned on the
-arg-max theta, so one flipped bin changes all its outputs). On the validation scenes, quantizing the stem
-and gates as well cost 0.5-1.5 AP, and quantizing everything 0.7-1.1 AP; the stages alone cost 0.1
-(BENCHMARKS.md).
+The convolutions are quantized (:data:`INT8_PARTS`); everything else stays fp32: the gates' products, the
+residual sums and the heads after the pooled feature (the anchor head is conditioned on the arg-max theta,
+so one flipped bin changes all its outputs). On the validation scenes (``benchmarks/rngnet_int8.py``,
+BENCHMARKS.md) the int8 convolutions cost 0.1-0.5 AP, about what the stages' convolutions alone cost at
+less speed, and quantizing every operator cost 1.3-1.7 AP.
 
 The quantized model is cached as ``<cache root>/rngnet_int8/<key>.onnx``, keyed by the checkpoint's
 weights, the patch size, the calibration frames and this module's settings, so it is built once (a few
@@ -32,12 +31,15 @@ import torch
 
 from ..geometry import RGBDFrame
 
-__all__ = ["calibration_frames", "int8_model_path", "quantize_network", "INT8_PARTS", "CALIBRATION_FILE"]
+__all__ = ["calibration_frames", "int8_model_path", "quantize_network", "INT8_PARTS", "CALIBRATION_FILE",
+           "CALIBRATION_CENTRES"]
 
-#: the ONNX Conv nodes quantized are those whose name holds one of these (see the module doc)
-INT8_PARTS = ("/stages.",)
+#: the ONNX Conv nodes quantized are those whose name holds one of these ("": every Conv; see the module doc)
+INT8_PARTS = ("",)
+#: patch centres per calibration frame (fixed, so the calibration does not depend on the detector's settings)
+CALIBRATION_CENTRES = 48
 CALIBRATION_FILE = "calibration_frames.npz"
-_VERSION = 1  # bump when the quantization recipe changes: cached models are rebuilt
+_VERSION = 2  # bump when the quantization recipe changes: cached models are rebuilt
 
 
 def calibration_frames(path: str | Path | None = None) -> list[RGBDFrame]:
