@@ -48,7 +48,8 @@ def main() -> int:
                           "scenes": images // max(int(meta.get("views") or 1), 1),
                           "views_per_scene": meta.get("views"), "images": images, "labels": labels,
                           "camera_distance_m": meta.get("distance"), "elevation_deg": meta.get("elevation_deg"),
-                          "roll_deg": meta.get("roll_deg"), "max_mu": meta.get("max_mu")},
+                          "roll_deg": meta.get("roll_deg"), "max_mu": meta.get("max_mu"),
+                          "label_protocol": meta.get("label_protocol", "graspnet")},
         "budget": {"steps": ck["step"], "patches_per_step": tc["images"] * tc["per_image"],
                    "patches_seen": ck["step"] * tc["images"] * tc["per_image"],
                    "wall_minutes": round(float(ck.get("elapsed_s", 0.0)) / 60.0, 1), "bf16": tc["bf16"],
@@ -57,6 +58,12 @@ def main() -> int:
         "ap": {}, "ap_settings": a.eval, "note": a.note,
         "licence": "weights trained by the dyngrasp project on its own synthetic data",
     }
+    if ck.get("init"):  # a fine-tune: the cost of its starting point counts too
+        b = card["budget"]
+        b["fine_tuned_from"] = {"steps": ck.get("init_step"),
+                                "wall_minutes": round(float(ck.get("init_elapsed_s", 0.0)) / 60.0, 1)}
+        b["total_steps"] = int(ck["step"]) + int(ck.get("init_step") or 0)
+        b["total_wall_minutes"] = round(b["wall_minutes"] + b["fine_tuned_from"]["wall_minutes"], 1)
     for f in a.ap:
         r = json.loads(Path(f).read_text())
         key = r["split"] + ("+hand" if str(r.get("detector", "")).endswith("+hand") else "")

@@ -155,7 +155,9 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--patch-size", type=_positive_int, default=None, help="rngnet: S (default: the checkpoint's)")
     ap.add_argument("--num-centers", type=_positive_int, default=None, help="rngnet: patches per frame (default 48)")
     ap.add_argument("--top-k", type=_positive_int, default=None, help="rngnet: anchor cells per patch (default 10)")
-    ap.add_argument("--backend", default=None, help="rngnet: eager | bf16 | torchscript | torchscript-bf16")
+    ap.add_argument("--backend", default=None,
+                    help="rngnet: auto (default) | eager | channels-last | bf16 | torchscript | "
+                         "torchscript-bf16 | onnx | onnx-int8")
     ap.add_argument("--depth-noise", type=float, default=0.0, help="Gaussian depth noise sigma (m) added to the "
                     "test images (robustness)")
     ap.add_argument("--hand-filter", action="store_true",
