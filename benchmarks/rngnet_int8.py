@@ -9,7 +9,7 @@ with :class:`dyngrasp.detection.HandFilter`, under the AP evaluator's default pr
 ``bf16`` are the detector's backends; ``int8-*`` are ONNX Runtime int8 models of
 :func:`dyngrasp.rngnet.quantize.quantize_network` calibrated on the shipped calibration frames:
 ``stages`` (the residual stages' convolutions), ``stages-stem`` (and the stem), ``convs`` (every
-convolution: the ``onnx-int8`` backend) and ``all`` (every operator). Prints AP / AP0.8 / AP0.4 and the
+convolution) and ``all`` (every operator: the ``onnx-int8`` backend). Prints AP / AP0.8 / AP0.4 and the
 median network time per frame; the times come from one process, so compare them as ratios.
 """
 
@@ -23,8 +23,9 @@ from pathlib import Path
 import numpy as np
 import torch
 
-RECIPES = {"int8-stages": {"parts": ("/stages.",)}, "int8-stages-stem": {"parts": ("/stages.", "/stem/")},
-           "int8-convs": {"parts": ("",)}, "int8-all": {"all_ops": True}}  # int8-convs: the onnx-int8 backend
+RECIPES = {"int8-stages": {"parts": ("/stages.",), "all_ops": False},
+           "int8-stages-stem": {"parts": ("/stages.", "/stem/"), "all_ops": False},
+           "int8-convs": {"parts": ("",), "all_ops": False}, "int8-all": {"all_ops": True}}  # int8-all: onnx-int8
 
 
 class _Timed:

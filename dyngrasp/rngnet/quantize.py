@@ -6,11 +6,13 @@ The patches come from the calibration frames shipped beside the checkpoint
 (``checkpoints/calibration_frames.npz``: training-distribution RGB-D images of seen objects, never
 test scenes), cut by the detector's own pipeline (centres, depth-adaptive patches, NGS).
 
-The convolutions are quantized (:data:`INT8_PARTS`); everything else stays fp32: the gates' products, the
-residual sums and the heads after the pooled feature (the anchor head is conditioned on the arg-max theta,
-so one flipped bin changes all its outputs). On the validation scenes (``benchmarks/rngnet_int8.py``,
-BENCHMARKS.md) the int8 convolutions cost 0.1-0.5 AP, about what the stages' convolutions alone cost at
-less speed, and quantizing every operator cost 1.3-1.7 AP.
+Every operator ONNX Runtime can quantize is quantized (convolutions, the heads' matrix products, the
+gates' products and the residual sums). On the validation scenes (``benchmarks/rngnet_int8.py``,
+BENCHMARKS.md) that costs the shipped checkpoint nothing measurable (-0.1 to +0.1 AP) at about 2.5x the
+network speed. It is accuracy per checkpoint, not a guarantee: on the 2026-12-15 checkpoint the same recipe
+lost 1.3-1.7 AP (calibrated then on 256 centres per frame), and quantizing only the convolutions
+(:data:`INT8_PARTS`, ``all_ops=False``) lost 0.1-0.5 at less speed. So measure a checkpoint of your own
+before you use this backend with it.
 
 The quantized model is cached as ``<cache root>/rngnet_int8/<key>.onnx``, keyed by the checkpoint's
 weights, the patch size, the calibration frames and this module's settings, so it is built once (a few
@@ -34,12 +36,12 @@ from ..geometry import RGBDFrame
 __all__ = ["calibration_frames", "int8_model_path", "quantize_network", "INT8_PARTS", "CALIBRATION_FILE",
            "CALIBRATION_CENTRES"]
 
-#: the ONNX Conv nodes quantized are those whose name holds one of these ("": every Conv; see the module doc)
+#: with ``all_ops=False``: the ONNX Conv nodes quantized are those whose name holds one of these ("": every Conv)
 INT8_PARTS = ("",)
 #: patch centres per calibration frame (fixed, so the calibration does not depend on the detector's settings)
 CALIBRATION_CENTRES = 48
 CALIBRATION_FILE = "calibration_frames.npz"
-_VERSION = 2  # bump when the quantization recipe changes: cached models are rebuilt
+_VERSION = 3  # bump when the quantization recipe changes: cached models are rebuilt
 
 
 def calibration_frames(path: str | Path | None = None) -> list[RGBDFrame]:
@@ -64,7 +66,7 @@ def _cache_dir() -> Path:
 
 
 def _key(net: torch.nn.Module, patch_size: int, calib: Path) -> str:
-    h = hashlib.sha1(f"v{_VERSION}/S{patch_size}/{INT8_PARTS}".encode())
+    h = hashlib.sha1(f"v{_VERSION}/S{patch_size}/all-ops".encode())
     for k, v in net.state_dict().items():
         h.update(k.encode())
         h.update(v.detach().cpu().numpy().tobytes())
@@ -73,12 +75,12 @@ def _key(net: torch.nn.Module, patch_size: int, calib: Path) -> str:
 
 
 def quantize_network(net: torch.nn.Module, patch_size: int, patches: list[np.ndarray], out: str | Path,
-                     parts: tuple[str, ...] = INT8_PARTS, all_ops: bool = False) -> Path:
+                     parts: tuple[str, ...] = INT8_PARTS, all_ops: bool = True) -> Path:
     """Write the int8 QDQ model of ``net`` at ``patch_size``, calibrated on ``patches`` (a list of (N, 6, S, S)
     float arrays, one ONNX Runtime calibration batch each), to ``out``. ``parts``: the Conv nodes whose name
-    holds one of these are quantized (``("",)``: every Conv); ``all_ops``: quantize every operator ONNX
-    Runtime can (``parts`` ignored). The defaults are the detector's recipe; the others are for
-    ``benchmarks/rngnet_int8.py``."""
+    holds one of these are quantized (``("",)``: every Conv) when ``all_ops`` is False; ``all_ops``
+    (default, the detector's recipe): every operator ONNX Runtime can, ``parts`` ignored. The other recipes
+    are for ``benchmarks/rngnet_int8.py``."""
     import logging
 
     import onnx
