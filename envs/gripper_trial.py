@@ -157,6 +157,11 @@ class TrialConfig:
     spawn_penetration_limit: float | None = 0.002
 
     def resolved(self) -> TrialConfig:
+        if not self.approach_distance >= 0.0 or not self.approach_speed > 0.0:
+            raise ValueError(f"approach_distance must be >= 0 and approach_speed > 0 (m, m/s), got "
+                             f"{self.approach_distance}, {self.approach_speed}")
+        if self.spawn_penetration_limit is not None and not self.spawn_penetration_limit >= 0.0:
+            raise ValueError(f"spawn_penetration_limit must be >= 0 (m) or None, got {self.spawn_penetration_limit}")
         cfg = load_config("clutter")
         defaults = {"gripper_force": cfg.robot.gripper_force, "gripper_speed": cfg.robot.gripper_speed,
                     "finger_friction": cfg.robot.finger_friction}

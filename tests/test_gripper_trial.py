@@ -92,6 +92,8 @@ def test_at_pose_trial_needs_a_free_spawn():
     with GripperTrial(TrialConfig(approach_distance=0.0, spawn_penetration_limit=None)) as free:
         r3 = free.run([(o, T), (o, T2)], 0, t, R_TOP, 0.06, 0.02)
     assert r3.reason != "collision" and r3.spawn_penetration == r2.spawn_penetration
+    with pytest.raises(ValueError, match="approach_distance"):
+        GripperTrial(TrialConfig(approach_distance=-0.1))
 
 
 def test_panda_collision_model_agrees_with_the_trial():
