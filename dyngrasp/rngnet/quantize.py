@@ -7,9 +7,10 @@ The patches come from the calibration frames shipped beside the checkpoint
 test scenes), cut by the detector's own pipeline (centres, depth-adaptive patches, NGS).
 
 Every operator ONNX Runtime can quantize is quantized (convolutions, the heads' matrix products, the
-gates' products and the residual sums). On the validation scenes (``benchmarks/rngnet_int8.py``,
-BENCHMARKS.md) that costs the shipped checkpoint nothing measurable (-0.1 to +0.1 AP) at about 2.5x the
-network speed. It is accuracy per checkpoint, not a guarantee: on the 2026-12-15 checkpoint the same recipe
+gates' products and the residual sums). For the shipped checkpoint that runs the network about 2.5x faster
+and costs 0.4-1.4 AP on the test splits (none on the 40 validation images; ``benchmarks/rngnet_int8.py``,
+BENCHMARKS.md), so fp32 ONNX stays the detector's default. The loss depends on the checkpoint: on the
+2026-12-15 checkpoint the same recipe
 lost 1.3-1.7 AP (calibrated then on 256 centres per frame), and quantizing only the convolutions
 (:data:`INT8_PARTS`, ``all_ops=False``) lost 0.1-0.5 at less speed. So measure a checkpoint of your own
 before you use this backend with it.
