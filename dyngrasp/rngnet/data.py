@@ -27,6 +27,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from ..geometry import RGBDFrame, look_at
+from ..grasps import GraspSet
 from ..grippers import PANDA, GripperSpec
 from .patches import xyz_map
 
@@ -108,7 +109,8 @@ def _scene_labels(scene: dict[str, Any], gripper: GripperSpec, max_mu: float,
     return g.translations, g.rotations, g.widths, g.scores
 
 
-def _panda_rescored(g, poses: dict[int, tuple[str, np.ndarray]], gripper: GripperSpec, max_mu: float):
+def _panda_rescored(g: GraspSet, poses: dict[int, tuple[str, np.ndarray]], gripper: GripperSpec,
+                    max_mu: float) -> GraspSet:
     """World-frame labels ``g`` (object ids set) rescored with the flat-pad mu (score 1.1 - mu, kept when
     0 < mu <= max_mu) and without those whose Franka hand hits an object's model points or the table (z = 0)."""
     from ..evaluation.ap import model_points
@@ -133,8 +135,7 @@ def _panda_rescored(g, poses: dict[int, tuple[str, np.ndarray]], gripper: Grippe
                          scale=gripper.max_width / PANDA_MAX_WIDTH)
     free = np.nonzero(~hit)[0]
     g = g[free]
-    return g.__class__(g.translations, g.rotations, g.widths, g.depths, 1.1 - mu[free], g.object_ids, g.frame,
-                       g.heights)
+    return GraspSet(g.translations, g.rotations, g.widths, g.depths, 1.1 - mu[free], g.object_ids, g.frame, g.heights)
 
 
 def _view_labels(world: tuple[np.ndarray, ...], depth: np.ndarray, K: np.ndarray, T_world_cam: np.ndarray,

@@ -10,10 +10,9 @@ Every operator ONNX Runtime can quantize is quantized (convolutions, the heads' 
 gates' products and the residual sums). For the shipped checkpoint that runs the network about 2.5x faster
 and costs 0.4-1.4 AP on the test splits (none on the 40 validation images; ``benchmarks/rngnet_int8.py``,
 BENCHMARKS.md), so fp32 ONNX stays the detector's default. The loss depends on the checkpoint: on the
-2026-12-15 checkpoint the same recipe
-lost 1.3-1.7 AP (calibrated then on 256 centres per frame), and quantizing only the convolutions
-(:data:`INT8_PARTS`, ``all_ops=False``) lost 0.1-0.5 at less speed. So measure a checkpoint of your own
-before you use this backend with it.
+2026-12-15 checkpoint the same recipe lost 1.3-1.7 AP (calibrated then on 256 centres per frame), and
+quantizing only the convolutions (:data:`INT8_PARTS`, ``all_ops=False``) lost 0.1-0.5 at less speed. So
+measure a checkpoint of your own before you use this backend with it.
 
 The quantized model is cached as ``<cache root>/rngnet_int8/<key>.onnx``, keyed by the checkpoint's
 weights, the patch size, the calibration frames and this module's settings, so it is built once (a few
@@ -45,25 +44,26 @@ CALIBRATION_FILE = "calibration_frames.npz"
 _VERSION = 3  # bump when the quantization recipe changes: cached models are rebuilt
 
 
-def calibration_frames(path: str | Path | None = None) -> list[RGBDFrame]:
-    """The shipped calibration frames (or those in ``path``: an ``.npz`` with ``rgb`` (I, H, W, 3) uint8,
-    ``depth`` (I, H, W) metres, ``K`` (I, 3, 3))."""
+def _calibration_path(path: str | Path | None) -> Path:
     p = Path(path) if path is not None else Path(str(resources.files("dyngrasp.rngnet") / "checkpoints"
                                                      / CALIBRATION_FILE))
     if not p.exists():
         raise FileNotFoundError(f"int8 calibration frames not found: {p}")
-    with np.load(p) as d:
+    return p
+
+
+def calibration_frames(path: str | Path | None = None) -> list[RGBDFrame]:
+    """The shipped calibration frames (or those in ``path``: an ``.npz`` with ``rgb`` (I, H, W, 3) uint8,
+    ``depth`` (I, H, W) metres, ``K`` (I, 3, 3))."""
+    with np.load(_calibration_path(path)) as d:
         return [RGBDFrame(d["rgb"][i], d["depth"][i].astype(np.float32), d["K"][i].astype(float), np.eye(4))
                 for i in range(len(d["K"]))]
 
 
 def _cache_dir() -> Path:
-    root = os.environ.get("DYNGRASP_CACHE")
-    if not root:
-        import platformdirs
+    from ..labels.object_labels import labels_cache_dir
 
-        root = platformdirs.user_cache_dir("dyngrasp")
-    return Path(root).expanduser() / "rngnet_int8"
+    return labels_cache_dir().parent / "rngnet_int8"  # beside the labels, under the same cache root
 
 
 def _key(net: torch.nn.Module, patch_size: int, calib: Path) -> str:
@@ -134,10 +134,7 @@ def int8_model_path(net: torch.nn.Module, patch_size: int, make_patches: Callabl
                     calib: str | Path | None = None) -> Path:
     """The cached int8 model of ``net`` at ``patch_size`` (built on first use): ``make_patches(frame)`` cuts
     the detector's patches (N, 6, S, S) from each calibration frame."""
-    calib_path = Path(calib) if calib is not None else Path(str(resources.files("dyngrasp.rngnet") / "checkpoints"
-                                                                  / CALIBRATION_FILE))
-    if not calib_path.exists():
-        raise FileNotFoundError(f"int8 calibration frames not found: {calib_path}")
+    calib_path = _calibration_path(calib)
     path = _cache_dir() / f"{_key(net, patch_size, calib_path)}.onnx"
     if not path.exists():
         patches = [make_patches(f) for f in calibration_frames(calib_path)]
