@@ -425,8 +425,9 @@ def penetration_sensitivity(chosen: list[dict], detectors: list[str], scoring: s
                "-1_pool_weighted": pw["success"] if pw else None}
         out.append(rec)
         name = "none" if lim is None else f"{1000 * lim:g} mm"
-        print(f"  {name:>7}: mu 0.2-0.4 {100 * rec['0.2-0.4']:.1f} %, -1 as sampled {100 * rec['-1']:.1f} %"
-              + (f", -1 pool-weighted {100 * pw['success']:.1f} %" if pw else ""))
+        pct = {k: "-" if rec[k] is None else f"{100 * rec[k]:.1f} %" for k in ("0.2-0.4", "-1", "-1_pool_weighted")}
+        print(f"  {name:>7}: mu 0.2-0.4 {pct['0.2-0.4']}, -1 as sampled {pct['-1']}"
+              + (f", -1 pool-weighted {pct['-1_pool_weighted']}" if pw else ""))
     return out
 
 
