@@ -52,11 +52,9 @@ def main() -> None:
     ap.add_argument("--variants", nargs="+", default=["onnx", "bf16", *RECIPES])
     ap.add_argument("--out", default=None)
     a = ap.parse_args()
-    import onnxruntime as ort
-
     from dyngrasp.detection import HandFilter
     from dyngrasp.evaluation.ap import eval_split
-    from dyngrasp.rngnet.detector import OUTPUTS, RNGNetDetector
+    from dyngrasp.rngnet.detector import OUTPUTS, RNGNetDetector, ort_session
     from dyngrasp.rngnet.quantize import calibration_frames, quantize_network
 
     rows = []
@@ -69,10 +67,7 @@ def main() -> None:
                 path = quantize_network(det.net, det.patch_size, [det._calibration_patches(f) for f in
                                                                   calibration_frames()], Path(tmp) / "m.onnx",
                                         **RECIPES[var])
-                opts = ort.SessionOptions()
-                opts.intra_op_num_threads, opts.inter_op_num_threads = max(torch.get_num_threads(), 1), 1
-                opts.add_session_config_entry("session.intra_op.allow_spinning", "0")
-                sess = ort.InferenceSession(path.read_bytes(), opts, providers=["CPUExecutionProvider"])
+                sess = ort_session(path.read_bytes())
 
             def fwd(x: torch.Tensor, sess=sess) -> dict[str, torch.Tensor]:
                 return {k: torch.from_numpy(v) for k, v in zip(OUTPUTS, sess.run(None, {"patches": x.numpy()}))}

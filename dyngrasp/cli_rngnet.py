@@ -32,6 +32,7 @@ def add_parsers(sub: Any, positive_int: Any) -> None:
     db.add_argument("--scenes-per-shard", type=positive_int, default=4)
     db.add_argument("--seed", type=int, default=10_000, help="scene i uses env seed SEED + i")
     db.add_argument("--worker", default="0/1", help="K/N: build only shards s with s %% N == K (parallel runs)")
+    # the choices of dyngrasp.rngnet.data.LABEL_PROTOCOLS, written out: importing it here would load torch
     db.add_argument("--label-protocol", default="graspnet", choices=["graspnet", "panda"],
                     help="what a good label is: graspnet (central-line mu, finger and palm boxes; default) or "
                          "panda (flat-pad mu and no Franka-hand collision, as the AP evaluator's panda protocol)")

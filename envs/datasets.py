@@ -52,6 +52,11 @@ AZIMUTH_JITTER_DEG = 15.0
 TARGET_JITTER = 0.03  # m, look-at point around the workspace centre (x, y)
 
 
+def _check_split(split: str) -> None:
+    if split not in (*TEST_SPLITS, VAL_SPLIT):
+        raise ValueError(f"unknown test split {split!r}; expected one of {', '.join(TEST_SPLITS)} or {VAL_SPLIT}")
+
+
 def scene_seed(split: str, scene_index: int) -> int:
     """Env seed of a test scene: a stable hash of split and index (same on every machine); for the
     validation split ``VAL_SEED + scene_index``."""
@@ -111,8 +116,7 @@ def _camera_poses(rng: np.random.Generator, centre: np.ndarray, views: int) -> l
 def build_test_scene(split: str, scene_index: int, views: int = 4, width: int = WIDTH,
                      height: int = HEIGHT) -> dict[str, Any]:
     """Build test scene ``scene_index`` of ``split`` (``seen``/``similar``/``novel``); see the module doc."""
-    if split not in (*TEST_SPLITS, VAL_SPLIT):
-        raise ValueError(f"unknown test split {split!r}; expected one of {', '.join(TEST_SPLITS)} or {VAL_SPLIT}")
+    _check_split(split)
     if views < 1:
         raise ValueError(f"views must be >= 1, got {views}")
     seed = scene_seed(split, scene_index)
@@ -201,8 +205,7 @@ class TestSet:
 
     def __init__(self, split: str, root: str | Path | None = None, scenes: int = 30, views: int = 4,
                  width: int = WIDTH, height: int = HEIGHT) -> None:
-        if split not in (*TEST_SPLITS, VAL_SPLIT):
-            raise ValueError(f"unknown test split {split!r}; expected one of {', '.join(TEST_SPLITS)} or {VAL_SPLIT}")
+        _check_split(split)
         if scenes < 1:
             raise ValueError(f"scenes must be >= 1, got {scenes}")
         self.split, self.scenes, self.views, self.width, self.height = split, int(scenes), int(views), width, height

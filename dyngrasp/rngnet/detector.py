@@ -33,7 +33,7 @@ from .patches import (
 from .train import CHECKPOINT_FORMAT
 
 __all__ = ["RNGNetDetector", "default_checkpoint", "load_checkpoint", "CheckpointError", "make_forward", "BACKENDS",
-           "export_onnx"]
+           "export_onnx", "ort_session"]
 
 CENTER_MODES = ("auto", "uniform", "fps")
 BACKENDS = ("eager", "channels-last", "bf16", "torchscript", "torchscript-bf16", "onnx", "onnx-int8")
@@ -66,6 +66,19 @@ def export_onnx(net: RNGNet, patch_size: int) -> bytes:
     return buf.getvalue()
 
 
+def ort_session(model: bytes):
+    """An ONNX Runtime CPU session for ``model`` with torch's thread count, one inter-op thread and no spinning."""
+    import onnxruntime as ort
+
+    opts = ort.SessionOptions()
+    opts.intra_op_num_threads = max(torch.get_num_threads(), 1)
+    opts.inter_op_num_threads = 1
+    # no busy-waiting between runs: spinning workers steal the core that the NumPy stages (and, in the closed
+    # loop, the simulator) need; on the shared 2-core machine S=32 ran 198 -> 134 ms with spinning off
+    opts.add_session_config_entry("session.intra_op.allow_spinning", "0")
+    return ort.InferenceSession(model, opts, providers=["CPUExecutionProvider"])
+
+
 def make_forward(net: RNGNet, backend: str, patch_size: int = 32, make_patches=None):
     """A function patches (N, 6, S, S) -> the decoder's outputs (float32 dict), for one inference backend:
     ``eager`` (fp32), ``channels-last`` (fp32, NHWC), ``bf16`` (channels-last, bfloat16 autocast),
@@ -79,7 +92,7 @@ def make_forward(net: RNGNet, backend: str, patch_size: int = 32, make_patches=N
     example = torch.zeros(8, 6, patch_size, patch_size)
     if backend in ("onnx", "onnx-int8"):
         try:
-            import onnxruntime as ort
+            import onnxruntime  # noqa: F401
         except ImportError as e:
             raise ValueError(f"backend {backend!r} needs onnxruntime: pip install 'dyngrasp[speed]'") from e
         if backend == "onnx-int8":
@@ -90,13 +103,7 @@ def make_forward(net: RNGNet, backend: str, patch_size: int = 32, make_patches=N
             model = int8_model_path(net, patch_size, make_patches).read_bytes()
         else:
             model = export_onnx(net, patch_size)
-        opts = ort.SessionOptions()
-        opts.intra_op_num_threads = max(torch.get_num_threads(), 1)
-        opts.inter_op_num_threads = 1
-        # no busy-waiting between runs: spinning workers steal the core that the NumPy stages (and, in the closed
-        # loop, the simulator) need; on the shared 2-core machine S=32 ran 198 -> 134 ms with spinning off
-        opts.add_session_config_entry("session.intra_op.allow_spinning", "0")
-        sess = ort.InferenceSession(model, opts, providers=["CPUExecutionProvider"])
+        sess = ort_session(model)
 
         def fwd_onnx(x: torch.Tensor) -> dict[str, torch.Tensor]:
             res = sess.run(None, {"patches": x.numpy()})
