@@ -24,6 +24,9 @@ def main() -> int:
     p.add_argument("--patch-size", type=int, default=32)
     p.add_argument("--variants", default="none,no-norm,fixed-size,no-scale-aug,no-gate,depth-only")
     p.add_argument("--runs", default="out/ablations")
+    p.add_argument("--threads", type=int, default=1, help="torch threads for training")
+    p.add_argument("--num-centers", type=int, default=256, help="patch centres per image at evaluation")
+    p.add_argument("--top-k", type=int, default=10, help="anchor cells decoded per patch at evaluation")
     p.add_argument("--out", default=None)
     a = p.parse_args()
     from dyngrasp.cli_rngnet import _sampler_for
@@ -37,9 +40,10 @@ def main() -> int:
         run = Path(a.runs) / v
         cfg = TrainConfig(a.data, str(run), steps=a.steps, images=4, per_image=16, bf16=True, warmup=50,
                           shift_steps=a.steps // 3, shift_every=max(a.steps // 12, 1), ckpt_every=100,
-                          reload_every=0, model=model, sampler=sampler)
+                          reload_every=0, threads=a.threads, model=model, sampler=sampler)
         tr = train(cfg, resume=True, progress=False)
-        det = RNGNetDetector(run / "model.pt", backend="bf16")
+        det = RNGNetDetector(run / "model.pt", backend="bf16", num_centers=a.num_centers, top_k=a.top_k,
+                             threads=a.threads)
         res = eval_split(det, a.split, scenes=a.scenes, progress=False)
         row = {"variant": v, "AP": res["AP"], "AP0.8": res["AP0.8"], "AP0.4": res["AP0.4"], "images": res["images"],
                "train_minutes": tr["wall_s"] / 60.0, "steps": tr["steps"]}
@@ -48,7 +52,8 @@ def main() -> int:
               f"({row['images']} images, {row['steps']} steps, {row['train_minutes']:.1f} min)", flush=True)
     if a.out:
         Path(a.out).parent.mkdir(parents=True, exist_ok=True)
-        Path(a.out).write_text(json.dumps({"split": a.split, "scenes": a.scenes, "steps": a.steps, "rows": rows},
+        Path(a.out).write_text(json.dumps({"split": a.split, "scenes": a.scenes, "steps": a.steps, "data": a.data,
+                                           "num_centers": a.num_centers, "top_k": a.top_k, "rows": rows},
                                           indent=1))
     return 0
 

@@ -162,7 +162,7 @@ def build_parser() -> argparse.ArgumentParser:
                     "test images (robustness)")
     ap.add_argument("--hand-filter", action="store_true",
                     help="drop the detector's grasps whose Panda hand hits the observed scene (HandFilter)")
-    ap.add_argument("--protocol", default="panda", choices=["panda", "graspnet"],
+    ap.add_argument("--protocol", default="panda", choices=["panda", "panda-hull", "graspnet"],
                     help="how grasps are judged: panda (default; the simulated Panda hand, its flat pads) or graspnet "
                          "(graspnetAPI's evaluation gripper and central-line contacts)")
     from .cli_rngnet import add_parsers

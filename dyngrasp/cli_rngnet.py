@@ -56,6 +56,8 @@ def add_parsers(sub: Any, positive_int: Any) -> None:
     t.add_argument("--resume", action="store_true", help="continue from OUT/last.pt")
     t.add_argument("--init", default=None, metavar="MODEL_PT",
                    help="fine-tune: start from this model.pt's weights and learned anchors (no anchor shifting)")
+    t.add_argument("--quality-targets", action="store_true",
+                   help="anchor cells learn their label's quality 0.2/mu (quality focal loss) instead of 0/1")
     t.add_argument("--no-progress", action="store_true")
     x = sub.add_parser("detect", help="run RNGNet on your own RGB-D images; writes grasps JSON and an overlay PNG")
     x.add_argument("--rgb", required=True, help="RGB image (PNG/JPG)")
@@ -114,7 +116,8 @@ def train_cmd(args: argparse.Namespace) -> int:
     sampler, model = _sampler_for(args.ablation, args.patch_size)
     cfg = TrainConfig(args.data, args.out, steps=args.steps, images=args.images, per_image=args.per_image,
                       lr=args.lr, seed=args.seed, bf16=args.bf16, max_minutes=args.max_minutes, model=model,
-                      sampler=sampler, threads=args.threads, init=args.init)
+                      sampler=sampler, threads=args.threads, init=args.init,
+                      quality_targets=args.quality_targets)
     if args.init and not Path(args.init).is_file():
         raise UserError(f"--init {args.init}: no such checkpoint")
     res = train(cfg, resume=args.resume, progress=not args.no_progress)

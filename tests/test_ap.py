@@ -51,7 +51,7 @@ def _grasps(points_world, width: float, scores=None, depth: float = 0.02, R_worl
 GOOD = [0.5, 0.0, 0.05]  # t; fingertips 2 cm lower (z = 0.03), fingers z in (0.03, 0.07), outside |y| = 0.03
 
 
-@pytest.mark.parametrize("protocol", ["panda", "graspnet"])
+@pytest.mark.parametrize("protocol", ["panda", "panda-hull", "graspnet"])
 def test_box_grasp_across_parallel_faces_passes_at_lowest_mu(protocol):
     acc, det = eval_image(_grasps(GOOD, 0.06), _scene(), 0, return_details=True, protocol=protocol)
     assert acc.shape == (TOP_K, len(MU_LIST))
@@ -66,7 +66,7 @@ def test_box_grasp_across_parallel_faces_passes_at_lowest_mu(protocol):
     ("in_table", [0.5, 0.0, 0.01], 0.06, "collision"),  # fingers reach z = -0.01, into the table slab
     ("above", [0.5, 0.0, 0.12], 0.06, "empty"),  # fingertips 5 cm above the box
 ])
-@pytest.mark.parametrize("protocol", ["panda", "graspnet"])
+@pytest.mark.parametrize("protocol", ["panda", "panda-hull", "graspnet"])
 def test_failures_score_zero(name, point, width, why, protocol):
     acc, det = eval_image(_grasps(point, width), _scene(), 0, return_details=True, protocol=protocol)
     assert np.array_equal(acc, np.zeros((TOP_K, len(MU_LIST)))), name

@@ -21,7 +21,8 @@ from dyngrasp.rngnet.detector import CheckpointError, RNGNetDetector, load_check
 from dyngrasp.rngnet.model import ModelConfig, RNGNet
 from dyngrasp.rngnet.patches import extract_patches, lift_pixels, project_points, source_map
 from dyngrasp.rngnet.sampler import pad_labels
-from dyngrasp.rngnet.targets import anchor_labels, rngnet_loss, theta_targets
+from dyngrasp.rngnet.targets import (anchor_labels, focal_loss, label_quality, quality_focal_loss, rngnet_loss,
+                                    theta_targets)
 from dyngrasp.rngnet.train import TrainConfig, save_checkpoint, train
 
 K = np.array([[386.0, 0.0, 320.0], [0.0, 386.0, 180.0], [0.0, 0.0, 1.0]])
@@ -113,8 +114,9 @@ def test_anchor_label_positive_at_matching_cell_and_theta_targets():
     theta = torch.tensor([0.2])
     R = rotation_matrices(theta, g[cell:cell + 1], b[cell:cell + 1]).numpy()
     labels = pad_labels([(np.array([[0.1, -0.2, 0.3]]), R, np.array([0.0]))], 8)
-    pos, off = anchor_labels(theta, a, a, labels)
+    pos, off, qual = anchor_labels(theta, a, a, labels)
     assert pos[0, cell] and pos.sum() == 1
+    assert qual[0, cell] == 1.0 and qual.sum() == 1.0  # no qualities given: every label counts as 1
     np.testing.assert_allclose(off[0, cell].numpy(), [0.1, -0.2, 0.3], atol=1e-6)
     tt = theta_targets(labels)
     assert tt["mask"].sum() == 1 and tt["cls"].max() == pytest.approx(2 / (1 + np.exp(-1.0)) - 1)
@@ -530,3 +532,28 @@ def test_denoised_centres_stay_on_the_object_under_depth_noise(tmp_path):
     np.testing.assert_array_equal(a.centres(clean), b.centres(clean))
     with pytest.raises(ValueError, match="denoise"):
         RNGNetDetector(checkpoint=path, denoise="median")
+
+
+def test_quality_targets_rank_low_friction_labels_higher():
+    np.testing.assert_allclose(label_quality(np.array([0.9, 0.7, 0.5, 2.1])), [1.0, 0.5, 0.2 / 0.6, 0.0])
+    a = torch.tensor(initial_anchors(), dtype=torch.float32)
+    g, b = anchor_grid(a, a)
+    cell = 3 + 7 * 2
+    theta = torch.tensor([0.2])
+    R = rotation_matrices(theta, g[cell:cell + 1], b[cell:cell + 1]).numpy()
+    two = np.concatenate([R, R])  # two labels in the same cell: mu = 0.4 at one place, mu = 0.2 at another
+    labels = pad_labels([(np.array([[0.5, 0.0, 0.0], [-0.5, 0.0, 0.0]]), two, np.zeros(2), np.array([0.5, 1.0]))], 4)
+    pos, off, qual = anchor_labels(theta, a, a, labels)
+    assert qual[0, cell] == 1.0 and off[0, cell, 0] == -0.5  # the better label's quality and offset
+    logits = torch.zeros(1, pos.shape[1])
+    # a soft target of 1 penalises p = 0.5 as the 0/1 focal loss does; a target of 0.5 leaves it alone
+    assert quality_focal_loss(logits, qual, pos) == pytest.approx(float(focal_loss(logits, pos, alpha=0.5)))
+    one = slice(cell, cell + 1)
+    assert quality_focal_loss(logits[:, one], qual[:, one], pos[:, one]) > 0.05
+    assert quality_focal_loss(logits[:, one], 0.5 * qual[:, one], pos[:, one]) == pytest.approx(0.0, abs=1e-7)
+    model = RNGNet(ModelConfig(width=8, embed=32))
+    out = {k: v[:1] for k, v in model(torch.randn(2, 6, 16, 16)).items()}  # batch norm needs 2 in training
+    loss, _ = rngnet_loss(out, labels, a, a, quality=True)
+    assert torch.isfinite(loss)
+    with pytest.raises(ValueError, match="quality"):
+        rngnet_loss(out, pad_labels([(np.zeros((1, 3)), R, np.zeros(1))], 4), a, a, quality=True)

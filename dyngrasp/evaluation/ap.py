@@ -54,6 +54,7 @@ from ..geometry import RGBDFrame, invert_transform, transform_points
 from ..grasps import GraspSet
 from ..grippers import GRASPNET_EVAL
 from ..panda_hand import panda_box_test
+from ..panda_hulls import SceneSolid, hull_collision, hull_pad, hull_penetration
 
 __all__ = [
     "MU_LIST", "TOP_K", "eval_image", "grasp_scores", "eval_scene", "eval_split", "precision_at_k", "gripper_box_test",
@@ -132,10 +133,20 @@ def table_points() -> np.ndarray:
     return g.reshape(-1, 3)
 
 
+@functools.lru_cache(maxsize=512)
+def _dense_points(catalogue_name: str) -> np.ndarray:
+    from ..objects import get_object
+
+    pts = _mesh_model_points(get_object(catalogue_name).mesh(), zlib.crc32(catalogue_name.encode()), HULL_VOXEL)
+    pts.flags.writeable = False
+    return pts
+
+
 @dataclass
 class _Model:
     points: np.ndarray  # (P, 3) object frame
     caster: Any  # MeshCaster
+    dense: Any = None  # () -> (Q, 3) object-frame surface samples at HULL_VOXEL, for the hull test
 
 
 def _scene_models(scene: dict[str, Any]) -> list[_Model]:
@@ -144,8 +155,30 @@ def _scene_models(scene: dict[str, Any]) -> list[_Model]:
     if scene.get("meshes") is not None:
         from ..labels.antipodal import MeshCaster
 
-        return [_Model(_mesh_model_points(m, i), MeshCaster(m)) for i, m in enumerate(scene["meshes"])]
-    return [_Model(model_points(str(n)), _catalogue_caster(str(n))) for n in scene["object_catalogue"]]
+        return [_Model(_mesh_model_points(m, i), MeshCaster(m),
+                       functools.partial(_mesh_model_points, m, i, HULL_VOXEL)) for i, m in enumerate(scene["meshes"])]
+    return [_Model(model_points(str(n)), _catalogue_caster(str(n)), functools.partial(_dense_points, str(n)))
+            for n in scene["object_catalogue"]]
+
+
+_RAY = np.array([0.3, 0.5, 0.81])  # any direction works for the parity of a closed mesh
+
+
+def _solids(geo: dict[str, Any], models: list[_Model]) -> list[SceneSolid]:
+    """The scene's objects for :func:`hull_penetration`, camera frame (built once per image)."""
+    if "solids" not in geo:
+        out = []
+        for T, m in zip(geo["T_cam_obj"], models):
+            pts = transform_points(T, m.dense())
+            T_obj_cam = invert_transform(T)
+
+            def inside(x: np.ndarray, caster=m.caster, T_obj_cam=T_obj_cam) -> np.ndarray:
+                xo = transform_points(T_obj_cam, x)
+                return caster.cast_front(xo, np.broadcast_to(_RAY, xo.shape))[2]
+
+            out.append(SceneSolid(pts, inside, pts.min(axis=0), pts.max(axis=0)))
+        geo["solids"] = out
+    return geo["solids"]
 
 
 # ---------------------------------------------------------------------- gripper test
@@ -185,7 +218,8 @@ def gripper_box_test(points: np.ndarray, translations: np.ndarray, rotations: np
 
 
 PANDA_OUTLIER = 0.15  # m, scene crop margin for the Panda model (the hand is 20 cm wide)
-COLLISION_MODELS = ("graspnet", "panda")
+COLLISION_MODELS = ("graspnet", "panda", "panda_hull")
+HULL_VOXEL = 0.0015  # m, surface samples of the objects for the hull test
 CONTACT_MODELS = ("pad", "line", "line_pads")
 
 
@@ -194,7 +228,9 @@ class Protocol:
     """How a grasp is judged (steps 5-6 of the module docstring).
 
     ``collision_model``: ``"panda"`` (the Panda hand's finger and hand-body boxes, :func:`panda_box_test`,
-    scene crop +- 15 cm) or ``"graspnet"`` (graspnetAPI's small evaluation gripper, :func:`gripper_box_test`).
+    scene crop +- 15 cm), ``"panda_hull"`` (the convex hulls PyBullet collides the hand with, against 1.5 mm
+    surface samples and the inside of every object and the exact table plane, with PyBullet's contact
+    margins and the physics trial's 2 mm tolerance: :func:`dyngrasp.panda_hulls.hull_collision`) or ``"graspnet"`` (graspnetAPI's small evaluation gripper, :func:`gripper_box_test`).
     ``contact_model``: ``"pad"`` (flat finger pads, :mod:`dyngrasp.labels.pad_contacts`: a jaw that touches
     nothing is empty), ``"line"`` (graspnetAPI's central line) or ``"line_pads"`` (central line plus pad and
     palm checks, the label generator's model). ``empty_thresh``: a grasp with fewer model points in
@@ -216,9 +252,11 @@ class Protocol:
 
 #: The default: the Panda that the environments simulate (closer to physics than graspnetAPI's, BENCHMARKS.md).
 PANDA_PROTOCOL = Protocol("panda", "panda", "pad", 0)
+#: The Panda hand as PyBullet collides it (its convex hulls, not boxes) and the same flat pads.
+PANDA_HULL_PROTOCOL = Protocol("panda-hull", "panda_hull", "pad", 0)
 #: graspnetAPI's protocol as published (its evaluation gripper and central-line contacts).
 GRASPNET_PROTOCOL = Protocol("graspnet", "graspnet", "line", EMPTY_THRESH)
-PROTOCOLS = {p.name: p for p in (PANDA_PROTOCOL, GRASPNET_PROTOCOL)}
+PROTOCOLS = {p.name: p for p in (PANDA_PROTOCOL, PANDA_HULL_PROTOCOL, GRASPNET_PROTOCOL)}
 
 
 def get_protocol(protocol: str | Protocol) -> Protocol:
@@ -245,7 +283,7 @@ def _scene_geometry(scene: dict[str, Any], view: int, models: list[_Model]) -> d
 
 
 def _judge(g: GraspSet, i: int, geo: dict[str, Any], caster: Any, T_obj_cam: np.ndarray,
-           protocol: Protocol) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+           protocol: Protocol, models: list[_Model] | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(collision, empty, mu) (N,) of camera-frame grasps ``g`` assigned to object ``i`` (mesh ``caster``),
     under ``protocol``, with the scene geometry ``geo`` of :func:`_scene_geometry`; mu = -1 for every
     failure."""
@@ -258,6 +296,10 @@ def _judge(g: GraspSet, i: int, geo: dict[str, Any], caster: Any, T_obj_cam: np.
         objs = geo["object_points"]
         wide = objs[((objs > lo) & (objs < hi)).all(axis=1)]
         col = panda_box_test(wide, g.translations, g.rotations, g.widths, g.depths, table=geo["table_plane"])
+    elif protocol.collision_model == "panda_hull":
+        pen_obj, pen_table = hull_penetration(g.translations, g.rotations, g.widths, g.depths,
+                                              _solids(geo, models or []), table=geo["table_plane"])
+        col = hull_collision(pen_obj, pen_table)
     empty = np.zeros(len(g), dtype=bool)
     if protocol.collision_model == "graspnet" or protocol.empty_thresh > 0:
         lo, hi = obj_pts.min(axis=0) - OUTLIER, obj_pts.max(axis=0) + OUTLIER
@@ -272,7 +314,8 @@ def _judge(g: GraspSet, i: int, geo: dict[str, Any], caster: Any, T_obj_cam: np.
     if len(ok):
         g_obj = g[ok].transformed(T_obj_cam, "object")
         if protocol.contact_model == "pad":
-            res = pad_scores(caster, g_obj, PANDA_PAD, MU_LIST)
+            res = pad_scores(caster, g_obj, hull_pad() if protocol.collision_model == "panda_hull" else PANDA_PAD,
+                             MU_LIST)
             col[ok] |= res.collision
             empty[ok] |= ~res.valid & ~res.collision
         else:
@@ -343,7 +386,7 @@ def eval_image(grasps: GraspSet, scene: dict[str, Any], view: int, *, protocol: 
         if len(idx) == 0:
             continue
         col, empty, score = _judge(g[idx], i, geo, models[i].caster, invert_transform(geo["T_cam_obj"][i]),
-                                   protocol)
+                                   protocol, models)
         sel.append(idx)
         mu.append(score)
         col_all.append(col)
@@ -387,7 +430,7 @@ def grasp_scores(grasps: GraspSet, scene: dict[str, Any], view: int, *,
     for i in np.unique(out["object"]):
         idx = np.nonzero(out["object"] == i)[0]
         out["collision"][idx], out["empty"][idx], out["mu"][idx] = _judge(
-            g[idx], i, geo, models[i].caster, invert_transform(geo["T_cam_obj"][i]), protocol)
+            g[idx], i, geo, models[i].caster, invert_transform(geo["T_cam_obj"][i]), protocol, models)
     return out
 
 

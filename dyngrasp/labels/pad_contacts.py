@@ -42,7 +42,9 @@ __all__ = ["PadGeometry", "PANDA_PAD", "pad_scores", "pad_arrays"]
 class PadGeometry:
     """A finger pad: ``length`` (m) of its contact face behind the fingertip, ``height`` (m) across
     the finger, sampled by ``rows`` x ``cols`` rays; ``max_opening`` (m) of the gripper; ``inset`` (m)
-    keeps the rays off the pad's physical border."""
+    keeps the rays off the pad's physical border. ``recess`` (R,) (m, optional): how far each ray's
+    point of the pad face lies outward of the flat pad plane (a finger whose inner face is not flat,
+    :func:`dyngrasp.panda_hulls.hull_pad`), in the order of :meth:`offsets`; NaN: no face there (no ray)."""
 
     length: float
     height: float
@@ -50,12 +52,16 @@ class PadGeometry:
     rows: int = 6
     cols: int = 5
     inset: float = 0.0005
+    recess: tuple[float, ...] | None = None
 
     def __post_init__(self) -> None:
         if not (self.length > 2 * self.inset and self.height > 2 * self.inset and self.max_opening > 0):
             raise ValueError(f"PadGeometry needs length, height > 2 * inset and max_opening > 0, got {self}")
         if self.rows < 2 or self.cols < 2:
             raise ValueError(f"PadGeometry needs at least 2 rows and 2 cols, got {self.rows} x {self.cols}")
+        if self.recess is not None and len(self.recess) != self.rows * self.cols:
+            raise ValueError(f"PadGeometry.recess needs rows x cols = {self.rows * self.cols} values, "
+                             f"got {len(self.recess)}")
 
     def offsets(self) -> tuple[np.ndarray, np.ndarray]:
         """Ray offsets ``dx`` (R,) along the approach (<= 0, behind the tip) and ``dz`` (R,) along the height."""
@@ -89,9 +95,12 @@ def pad_arrays(caster: MeshCaster, centres: np.ndarray, approach: np.ndarray, cl
     if n == 0:
         return AntipodalResult(mu, cw, contacts, np.zeros(0, bool), np.zeros(0, bool), min_fric)
     dx, dz = pad.offsets()
+    rec = np.zeros(len(dx)) if pad.recess is None else np.asarray(pad.recess, dtype=float)
+    face = np.isfinite(rec)
+    dx, dz, rec = dx[face], dz[face], rec[face]
     r = len(dx)
     shift = dx[:, None, None] * x[None] + dz[:, None, None] * z[None]  # (R, N, 3)
-    half = (w / 2.0)[None, :, None]
+    half = (w / 2.0)[None, :, None] + rec[:, None, None]  # each ray starts on the finger's face and travels w/2
     oA, oB = c[None] - half * y[None] + shift, c[None] + half * y[None] + shift
     dirs = np.concatenate([np.broadcast_to(y, (r, n, 3)), np.broadcast_to(-y, (r, n, 3))]).reshape(-1, 3)
     d, f, inside = caster.cast_front(np.concatenate([oA, oB]).reshape(-1, 3), dirs)

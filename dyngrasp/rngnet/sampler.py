@@ -18,7 +18,7 @@ from scipy.spatial import cKDTree
 from ..grasps import rngnet_angles
 from ..grippers import PANDA, GripperSpec
 from .patches import extract_patches, lift_pixels, source_map
-from .targets import PatchLabels
+from .targets import PatchLabels, label_quality
 
 __all__ = ["SamplerConfig", "PatchSampler"]
 
@@ -113,7 +113,7 @@ class PatchSampler:
             rel = (self.d["grasp_t"][idx] - c[j]) @ Rz.T / alpha
             R = Rz @ self.d["grasp_R"][idx]
             logw = np.log(np.maximum(self.d["grasp_w"][idx], 1e-3) / w_norm[j])
-            labels.append((rel, R, logw))
+            labels.append((rel, R, logw, label_quality(self.d["grasp_score"][idx])))
         return patches, labels
 
     def batch(self, images: int, per_image: int) -> tuple[torch.Tensor, PatchLabels]:
@@ -127,8 +127,8 @@ class PatchSampler:
         return torch.cat(ps), pad_labels(raw, self.cfg.max_labels)
 
 
-def _empty() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    return np.zeros((0, 3)), np.zeros((0, 3, 3)), np.zeros(0)
+def _empty() -> tuple[np.ndarray, ...]:
+    return np.zeros((0, 3)), np.zeros((0, 3, 3)), np.zeros(0), np.zeros(0)
 
 
 def _slices(index: np.ndarray, n: int) -> list[tuple[int, int]]:
@@ -138,14 +138,17 @@ def _slices(index: np.ndarray, n: int) -> list[tuple[int, int]]:
     return list(zip(starts.tolist(), stops.tolist()))
 
 
-def pad_labels(raw: list[tuple[np.ndarray, np.ndarray, np.ndarray]], k: int) -> PatchLabels:
-    """Stack per-patch (offsets, rotations, log widths) into padded :class:`PatchLabels` with K = k slots."""
+def pad_labels(raw: list[tuple[np.ndarray, ...]], k: int) -> PatchLabels:
+    """Stack per-patch (offsets, rotations, log widths[, qualities]) into padded :class:`PatchLabels` with
+    K = k slots; quality is None unless every patch gives one."""
     n = len(raw)
     off = np.zeros((n, k, 3), np.float32)
     rot = np.tile(np.eye(3, dtype=np.float32), (n, k, 1, 1))
     theta = np.zeros((n, k), np.float32)
     logw = np.zeros((n, k), np.float32)
     valid = np.zeros((n, k), bool)
+    has_q = n > 0 and all(len(r) > 3 for r in raw)
+    qual = np.zeros((n, k), np.float32)
     counts = [min(len(r[0]), k) for r in raw]
     if sum(counts):
         allR = np.concatenate([r[1][:m] for r, m in zip(raw, counts)])
@@ -156,6 +159,8 @@ def pad_labels(raw: list[tuple[np.ndarray, np.ndarray, np.ndarray]], k: int) -> 
             continue
         off[j, :m], rot[j, :m], logw[j, :m], valid[j, :m] = r[0][:m], r[1][:m], r[2][:m], True
         theta[j, :m] = th[pos:pos + m]
+        if has_q:
+            qual[j, :m] = r[3][:m]
         pos += m
     return PatchLabels(torch.from_numpy(off), torch.from_numpy(rot), torch.from_numpy(theta), torch.from_numpy(logw),
-                       torch.from_numpy(valid))
+                       torch.from_numpy(valid), torch.from_numpy(qual) if has_q else None)

@@ -11,12 +11,14 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numpy as np
 import torch
 import torch.nn.functional as F
 
 from .anchors import THETA_BINS, anchor_grid, encode_theta, rotation_matrices
 
-__all__ = ["PatchLabels", "theta_targets", "focal_loss", "rngnet_loss", "ANCHOR_POS_TRACE", "LOSS_WEIGHTS"]
+__all__ = ["PatchLabels", "theta_targets", "focal_loss", "quality_focal_loss", "label_quality", "rngnet_loss",
+           "ANCHOR_POS_TRACE", "LOSS_WEIGHTS"]
 
 # positive anchor cell iff cos(angle / 2) >= 0.99 to the nearest label (gripper symmetry): trace >= 4 * 0.99^2 - 1
 ANCHOR_POS_TRACE = 4.0 * 0.99 ** 2 - 1.0
@@ -27,13 +29,22 @@ _FLIP = torch.diag(torch.tensor([1.0, -1.0, -1.0]))  # 180 degrees about the app
 @dataclass
 class PatchLabels:
     """Padded labels of N patches, K slots each. offsets (N, K, 3) in units of alpha, rotations (N, K, 3, 3),
-    theta (N, K), log_width (N, K) = log(width / w_ref), valid (N, K) bool."""
+    theta (N, K), log_width (N, K) = log(width / w_ref), valid (N, K) bool, quality (N, K) in [0, 1]
+    (:func:`label_quality`; None: every label counts as 1)."""
 
     offsets: torch.Tensor
     rotations: torch.Tensor
     theta: torch.Tensor
     log_width: torch.Tensor
     valid: torch.Tensor
+    quality: torch.Tensor | None = None
+
+
+def label_quality(score: np.ndarray) -> np.ndarray:
+    """Quality in [0, 1] of labels with score 1.1 - mu: 0.2 / mu, so 1 for mu = 0.2 (the strictest friction
+    the metric tests), 0.5 for mu = 0.4, 0.33 for mu = 0.6; 0 for a failed label (mu = -1)."""
+    mu = 1.1 - np.asarray(score, dtype=float)
+    return np.where(mu > 0, np.clip(0.2 / np.maximum(mu, 1e-6), 0.0, 1.0), 0.0)
 
 
 def theta_targets(labels: PatchLabels) -> dict[str, torch.Tensor]:
@@ -57,6 +68,17 @@ def focal_loss(logits: torch.Tensor, positive: torch.Tensor, alpha: float, gamma
     return loss.sum() / pos.sum().clamp(min=1.0)
 
 
+def quality_focal_loss(logits: torch.Tensor, target: torch.Tensor, positive: torch.Tensor,
+                       gamma: float = 2.0) -> torch.Tensor:
+    """Quality focal loss (soft targets ``target`` in [0, 1]): |t - p|^gamma * BCE(p, t), halved so that with
+    0/1 targets it equals :func:`focal_loss` with alpha = 0.5; summed and divided by the number of
+    ``positive`` cells (by 1 if there are none)."""
+    p = torch.sigmoid(logits.float()).clamp(1e-4, 1 - 1e-4)
+    t = target.float()
+    loss = 0.5 * (t - p).abs() ** gamma * -(t * torch.log(p) + (1 - t) * torch.log(1 - p))
+    return loss.sum() / positive.float().sum().clamp(min=1.0)
+
+
 def _masked_smooth_l1(pred: torch.Tensor, target: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
     m = mask.float()
     while m.dim() < pred.dim():
@@ -66,24 +88,32 @@ def _masked_smooth_l1(pred: torch.Tensor, target: torch.Tensor, mask: torch.Tens
 
 
 def anchor_labels(theta: torch.Tensor, gamma: torch.Tensor, beta: torch.Tensor,
-                  labels: PatchLabels) -> tuple[torch.Tensor, torch.Tensor]:
-    """Positive mask (N, A*A) of the anchor cells around predicted angles ``theta`` (N,) and the offset
-    target (N, A*A, 3) of each cell's rotation-nearest label."""
+                  labels: PatchLabels) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Positive mask (N, A*A) of the anchor cells around predicted angles ``theta`` (N,), the offset
+    target (N, A*A, 3) and the quality (N, A*A; 0 off the positives) of each cell's label: the best-quality
+    label within the positive angle of the cell, else the rotation-nearest one."""
     g, b = anchor_grid(gamma, beta)
     Ra = rotation_matrices(theta[:, None], g[None], b[None])  # (N, C, 3, 3)
     Rg = labels.rotations
     tr = torch.einsum("ncij,nkij->nck", Ra, Rg)
     tr_flip = torch.einsum("ncij,nkij->nck", Ra, Rg @ _FLIP)
     tr = torch.maximum(tr, tr_flip).masked_fill(~labels.valid[:, None, :], -10.0)
-    best, idx = tr.max(dim=2)
-    pos = best >= ANCHOR_POS_TRACE
+    q = labels.quality.float() if labels.quality is not None else labels.valid.float()
+    match = tr >= ANCHOR_POS_TRACE
+    key = torch.where(match, 10.0 + q[:, None, :] + 1e-3 * tr, tr)  # matched: best quality first
+    idx = key.argmax(dim=2)
+    pos = match.any(dim=2)
     off = torch.gather(labels.offsets, 1, idx[..., None].expand(-1, -1, 3))
-    return pos, off
+    qual = torch.gather(q, 1, idx) * pos.float()
+    return pos, off, qual
 
 
 def rngnet_loss(out: dict[str, torch.Tensor], labels: PatchLabels, gamma: torch.Tensor,
-                beta: torch.Tensor, weights: dict[str, float] | None = None) -> tuple[torch.Tensor, dict[str, float]]:
-    """Total loss and its named terms (floats) for the raw outputs of :class:`RNGNet` on labelled patches."""
+                beta: torch.Tensor, weights: dict[str, float] | None = None,
+                quality: bool = False) -> tuple[torch.Tensor, dict[str, float]]:
+    """Total loss and its named terms (floats) for the raw outputs of :class:`RNGNet` on labelled patches.
+    quality: anchor cells learn their label's quality (:func:`quality_focal_loss`) instead of 0/1, so the
+    score ranks low-friction grasps first; needs ``labels.quality``."""
     w = {**LOSS_WEIGHTS, **(weights or {})}
     tt = theta_targets(labels)
     terms = {
@@ -91,8 +121,13 @@ def rngnet_loss(out: dict[str, torch.Tensor], labels: PatchLabels, gamma: torch.
         "theta_off": _masked_smooth_l1(out["theta_offsets"], tt["offset"], tt["mask"]),
         "width": _masked_smooth_l1(out["log_widths"], tt["log_width"], tt["mask"]),
     }
-    pos, off = anchor_labels(out["theta"].float(), gamma, beta, labels)
-    terms["anchor_cls"] = focal_loss(out["anchor_logits"], pos, alpha=0.5)
+    pos, off, qual = anchor_labels(out["theta"].float(), gamma, beta, labels)
+    if quality:
+        if labels.quality is None:
+            raise ValueError("quality targets need PatchLabels.quality (the labels' scores)")
+        terms["anchor_cls"] = quality_focal_loss(out["anchor_logits"], qual, pos)
+    else:
+        terms["anchor_cls"] = focal_loss(out["anchor_logits"], pos, alpha=0.5)
     terms["anchor_off"] = _masked_smooth_l1(out["anchor_offsets"], off, pos)
     total = sum(w[k] * v for k, v in terms.items())
     logs = {k: float(v.detach()) for k, v in terms.items()}

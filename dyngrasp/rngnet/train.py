@@ -36,7 +36,9 @@ class TrainConfig:
     """data_dir: shards of :func:`dyngrasp.rngnet.data.build_dataset`. steps: optimiser steps; each uses
     ``images`` images x ``per_image`` patches. shift_steps: anchor shifting runs every ``shift_every``
     steps before this step. bf16: autocast the forward pass to bfloat16. init: a ``model.pt`` to fine-tune
-    (its weights and learned anchors; no anchor shifting then; its own cost is recorded as ``init_elapsed_s``)."""
+    (its weights and learned anchors; no anchor shifting then; its own cost is recorded as ``init_elapsed_s``).
+    quality_targets: anchor cells learn the quality of their label (0.2 / mu) rather than 0/1 (see
+    :func:`dyngrasp.rngnet.targets.rngnet_loss`)."""
 
     data_dir: str
     out_dir: str
@@ -56,6 +58,7 @@ class TrainConfig:
     max_minutes: float | None = None
     reload_every: int = 250
     init: str | None = None
+    quality_targets: bool = False
     model: ModelConfig = field(default_factory=ModelConfig)
     sampler: SamplerConfig = field(default_factory=SamplerConfig)
 
@@ -174,7 +177,8 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True) -> dict
             grp["lr"] = _lr(cfg, step, (time.perf_counter() - t_start) / 60.0)
         with torch.autocast("cpu", dtype=torch.bfloat16, enabled=cfg.bf16):
             outs = model(x.contiguous(memory_format=torch.channels_last))
-        loss, logs = rngnet_loss({k: v.float() for k, v in outs.items()}, labels, gamma, beta)
+        loss, logs = rngnet_loss({k: v.float() for k, v in outs.items()}, labels, gamma, beta,
+                                  quality=cfg.quality_targets)
         opt.zero_grad(set_to_none=True)
         loss.backward()
         torch.nn.utils.clip_grad_value_(model.parameters(), 1.0)
