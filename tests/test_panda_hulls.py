@@ -19,7 +19,8 @@ from dyngrasp.panda_hulls import (
 R_DOWN = np.stack([[0.0, 0.0, -1.0], [0.0, 1.0, 0.0], [1.0, 0.0, 0.0]], axis=1)
 
 
-def _box_solid(extents, centre, R=np.eye(3)) -> SceneSolid:
+def _box_solid(extents, centre, R=None) -> SceneSolid:
+    R = np.eye(3) if R is None else R
     m = trimesh.creation.box(extents=extents)
     caster = MeshCaster(m)
     pts, _ = trimesh.sample.sample_surface_even(m, int(m.area / 0.0015 ** 2), seed=0)
@@ -34,7 +35,8 @@ def _box_solid(extents, centre, R=np.eye(3)) -> SceneSolid:
 def _lowest_finger_point(width: float, t: np.ndarray, depth: float) -> float:
     _, left, right = panda_hulls()
     o = t + depth * R_DOWN[:, 0]
-    return min(float((h.vertices @ R_DOWN.T + o)[:, 2].min()) for h in (left.shifted(width / 2), right.shifted(-width / 2)))
+    fingers = (left.shifted(width / 2), right.shifted(-width / 2))
+    return min(float((h.vertices @ R_DOWN.T + o)[:, 2].min()) for h in fingers)
 
 
 def test_hull_geometry_is_the_panda_hand():

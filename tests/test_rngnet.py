@@ -21,8 +21,14 @@ from dyngrasp.rngnet.detector import CheckpointError, RNGNetDetector, load_check
 from dyngrasp.rngnet.model import ModelConfig, RNGNet
 from dyngrasp.rngnet.patches import extract_patches, lift_pixels, project_points, source_map
 from dyngrasp.rngnet.sampler import pad_labels
-from dyngrasp.rngnet.targets import (anchor_labels, focal_loss, label_quality, quality_focal_loss, rngnet_loss,
-                                    theta_targets)
+from dyngrasp.rngnet.targets import (
+    anchor_labels,
+    focal_loss,
+    label_quality,
+    quality_focal_loss,
+    rngnet_loss,
+    theta_targets,
+)
 from dyngrasp.rngnet.train import TrainConfig, save_checkpoint, train
 
 K = np.array([[386.0, 0.0, 320.0], [0.0, 386.0, 180.0], [0.0, 0.0, 1.0]])

@@ -230,7 +230,8 @@ class Protocol:
     ``collision_model``: ``"panda"`` (the Panda hand's finger and hand-body boxes, :func:`panda_box_test`,
     scene crop +- 15 cm), ``"panda_hull"`` (the convex hulls PyBullet collides the hand with, against 1.5 mm
     surface samples and the inside of every object and the exact table plane, with PyBullet's contact
-    margins and the physics trial's 2 mm tolerance: :func:`dyngrasp.panda_hulls.hull_collision`) or ``"graspnet"`` (graspnetAPI's small evaluation gripper, :func:`gripper_box_test`).
+    margins and the physics trial's 2 mm tolerance: :func:`dyngrasp.panda_hulls.hull_collision`) or
+    ``"graspnet"`` (graspnetAPI's small evaluation gripper, :func:`gripper_box_test`).
     ``contact_model``: ``"pad"`` (flat finger pads, :mod:`dyngrasp.labels.pad_contacts`: a jaw that touches
     nothing is empty), ``"line"`` (graspnetAPI's central line) or ``"line_pads"`` (central line plus pad and
     palm checks, the label generator's model). ``empty_thresh``: a grasp with fewer model points in
