@@ -162,9 +162,10 @@ def build_parser() -> argparse.ArgumentParser:
                     "test images (robustness)")
     ap.add_argument("--hand-filter", action="store_true",
                     help="drop the detector's grasps whose Panda hand hits the observed scene (HandFilter)")
-    ap.add_argument("--protocol", default="panda", choices=["panda", "panda-hull", "graspnet"],
-                    help="how grasps are judged: panda (default; the simulated Panda hand, its flat pads) or graspnet "
-                         "(graspnetAPI's evaluation gripper and central-line contacts)")
+    ap.add_argument("--protocol", default="panda-hull", choices=["panda-hull", "panda", "graspnet"],
+                    help="how grasps are judged: panda-hull (default; the Panda hand's PyBullet collision hulls and "
+                         "its finger pads), panda (the hand as boxes, flat pads; the default before 2026-12-16) or "
+                         "graspnet (graspnetAPI's evaluation gripper and central-line contacts)")
     from .cli_rngnet import add_parsers
 
     add_parsers(sub, _positive_int)

@@ -242,7 +242,7 @@ def test_cli_eval_ap(tmp_path, monkeypatch, capsys):
     assert {"detector", "split", "scenes", "images", "AP", "AP0.8", "AP0.4"} <= set(res)
     assert res["images"] == 4 and res["scenes"] == 1
     assert (tmp_path / "cache" / "testsets").exists()
-    assert res["protocol"] == "panda"
+    assert res["protocol"] == "panda-hull"
     # graspnetAPI's protocol and the hand filter: the same scene (cached now), the options recorded
     out2 = tmp_path / "ap2.json"
     assert main(["eval-ap", "--detector", "heuristic", "--split", "seen", "--scenes", "1", "--out", str(out2),

@@ -9,13 +9,18 @@ per image, on camera-frame grasps:
 4. keep the top 10 per object, then every kept grasp scoring at least the 50th best score;
 5-6. judge each grasp by the *protocol* (:class:`Protocol`), -1 for any failure:
 
-   ``"panda"`` (the default): the Franka hand that the environments simulate. Collision: a model point
-   of any object inside the hand's finger or hand-body boxes (:func:`panda_box_test`, opening capped at
-   0.08 m), or a box corner more than 3 mm below the table top. Contacts: the flat-pad model of
-   :mod:`dyngrasp.labels.pad_contacts` (first touch anywhere on each pad, the pad normal as the contact
-   normal; a jaw that touches nothing is empty). It agrees with PyBullet trials of the same grasps
-   much better than graspnetAPI's, though a few points short of the targets
-   (``benchmarks/physics_agreement.py``, BENCHMARKS.md).
+   ``"panda-hull"`` (the default since 2026-12-16): the Franka hand as PyBullet collides it. Collision:
+   the open hand's convex hulls (those of ``pybullet_data``'s ``hand.obj`` and ``finger.obj``,
+   :mod:`dyngrasp.panda_hulls`) overlap any object (1.5 mm surface samples and inside tests) or sink into
+   the table deeper than the physics trial tolerates, with PyBullet's 1 mm contact margins. Contacts: the
+   flat-pad model of :mod:`dyngrasp.labels.pad_contacts`, its rays on the finger hull's inner face (first
+   touch anywhere on each pad, the pad normal as the contact normal; a jaw that touches nothing is empty).
+   It meets the physics targets on a fresh sample of PyBullet trials (``benchmarks/physics_agreement.py``,
+   BENCHMARKS.md).
+
+   ``"panda"`` (the default until 2026-12-16): the hand as boxes. Collision: a model point (8 mm) of any
+   object inside the finger or hand-body boxes (:func:`panda_box_test`, opening capped at 0.08 m), or a
+   box corner more than 3 mm below the table top. Contacts: the same flat pads on a flat 4.62 cm face.
 
    ``"graspnet"``: graspnetAPI's as published. Point-box collision / empty test of its evaluation
    gripper (height 0.02, finger width 0.01, palm 0.02 behind ``t``) against all model points plus a
@@ -59,7 +64,8 @@ from ..panda_hulls import SceneSolid, hull_collision, hull_pad, hull_penetration
 __all__ = [
     "MU_LIST", "TOP_K", "eval_image", "grasp_scores", "eval_scene", "eval_split", "precision_at_k", "gripper_box_test",
     "model_points", "table_points", "summarize_accuracy", "make_detector", "DETECTORS", "panda_box_test",
-    "Protocol", "PROTOCOLS", "PANDA_PROTOCOL", "GRASPNET_PROTOCOL", "get_protocol",
+    "Protocol", "PROTOCOLS", "PANDA_PROTOCOL", "PANDA_HULL_PROTOCOL", "GRASPNET_PROTOCOL", "DEFAULT_PROTOCOL",
+    "get_protocol",
 ]
 
 MU_LIST = (0.2, 0.4, 0.6, 0.8, 1.0, 1.2)  # friction coefficients, columns of the accuracy array
@@ -258,6 +264,8 @@ PANDA_HULL_PROTOCOL = Protocol("panda-hull", "panda_hull", "pad", 0)
 #: graspnetAPI's protocol as published (its evaluation gripper and central-line contacts).
 GRASPNET_PROTOCOL = Protocol("graspnet", "graspnet", "line", EMPTY_THRESH)
 PROTOCOLS = {p.name: p for p in (PANDA_PROTOCOL, PANDA_HULL_PROTOCOL, GRASPNET_PROTOCOL)}
+#: What eval-ap and eval_split use unless told otherwise (since 2026-12-16: it meets the physics targets).
+DEFAULT_PROTOCOL = PANDA_HULL_PROTOCOL.name
 
 
 def get_protocol(protocol: str | Protocol) -> Protocol:
@@ -341,7 +349,7 @@ def precision_at_k(scores: np.ndarray, mus: Sequence[float] = MU_LIST, top_k: in
 
 
 # ---------------------------------------------------------------------- per image
-def eval_image(grasps: GraspSet, scene: dict[str, Any], view: int, *, protocol: str | Protocol = "panda",
+def eval_image(grasps: GraspSet, scene: dict[str, Any], view: int, *, protocol: str | Protocol = DEFAULT_PROTOCOL,
                return_details: bool = False):
     """Accuracy array (50, 6) (k = 1..50 by mu in ``MU_LIST``, fractions) of camera-frame ``grasps``
     on image ``view`` of ``scene`` (a dict from :func:`envs.datasets.build_test_scene`).
@@ -405,7 +413,7 @@ def eval_image(grasps: GraspSet, scene: dict[str, Any], view: int, *, protocol: 
 
 
 def grasp_scores(grasps: GraspSet, scene: dict[str, Any], view: int, *,
-                 protocol: str | Protocol = "panda") -> dict[str, np.ndarray]:
+                 protocol: str | Protocol = DEFAULT_PROTOCOL) -> dict[str, np.ndarray]:
     """Per-grasp scores of camera-frame ``grasps`` on image ``view`` of ``scene``, in input order: the
     steps of :func:`eval_image` that act on one grasp (width clip, nearest-model-point object, collision
     and empty test, force closure) without NMS or the top-k cut. Returns ``object`` (N,) int,
@@ -463,7 +471,7 @@ def noisy_frame(frame: RGBDFrame, sigma: float, seed: int) -> RGBDFrame:
 
 
 def eval_scene(detector: Any, scene: dict[str, Any], views: Sequence[int] | None = None,
-               protocol: str | Protocol = "panda", depth_noise: float = 0.0) -> tuple[np.ndarray, float]:
+               protocol: str | Protocol = DEFAULT_PROTOCOL, depth_noise: float = 0.0) -> tuple[np.ndarray, float]:
     """Accuracy arrays (V, 50, 6) of ``detector`` on the views of one scene and the seconds spent in ``detect``.
 
     A detector with ``set_scene`` (the oracle) is given the scene's ground-truth object poses
@@ -512,7 +520,7 @@ def make_detector(name: str, seed: int = 0, options: dict[str, Any] | None = Non
 
 
 def eval_split(detector: Any, split: str, scenes: int = 30, *, views: int = 4, root: str | None = None,
-               width: int = 640, height: int = 360, protocol: str | Protocol = "panda", progress: bool = True,
+               width: int = 640, height: int = 360, protocol: str | Protocol = DEFAULT_PROTOCOL, progress: bool = True,
                depth_noise: float = 0.0) -> dict[str, Any]:
     """GraspNet-style AP of ``detector`` (an object with ``detect`` or a name, see :func:`make_detector`)
     on the first ``scenes`` test scenes of ``split`` (``seen``/``similar``/``novel``, or ``all`` = the
