@@ -313,7 +313,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
                     help="m: the open hand overlapping any body deeper than this where it appears fails the grasp "
                          "as 'collision' (PyBullet's collision shapes; default 0.002; <0 = off)")
     ap.add_argument("--protocol", default="panda-hull", choices=["panda-hull", "panda", "graspnet"],
-                    help="the evaluator protocol the pool is scored and sampled by (default panda-hull, the AP table's)")
+                    help="the evaluator protocol the pool is scored and sampled by (default panda-hull, as eval-ap)")
     ap.add_argument("--physics-hz", type=float, default=None, help="override the trial's physics rate")
     ap.add_argument("--solver-iterations", type=int, default=None, help="override the trial's solver iterations")
     ap.add_argument("--rescore", default=None, metavar="JSON",
