@@ -136,7 +136,7 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True) -> dict
         model.load_state_dict(net0.state_dict())
         gamma, beta = ck0["gamma"].float().clone(), ck0["beta"].float().clone()
         cfg.shift_steps = 0
-        init_extra = {"init": str(cfg.init), "init_step": int(ck0.get("step", 0)),
+        init_extra = {"init": str(cfg.init), "init_step": int(ck0.get("step", 0)) + int(ck0.get("init_step", 0)),
                       "init_elapsed_s": float(ck0.get("elapsed_s", 0.0)) + float(ck0.get("init_elapsed_s", 0.0))}
     last = out / "last.pt"
     if resume and last.exists():
