@@ -25,6 +25,7 @@ def main() -> int:
     p.add_argument("--variants", default="none,no-norm,fixed-size,no-scale-aug,no-gate,depth-only")
     p.add_argument("--runs", default="out/ablations")
     p.add_argument("--threads", type=int, default=1, help="torch threads for training")
+    p.add_argument("--seed", type=int, default=0, help="training seed (runs of seed k > 0 go to RUNS/<variant>-seedk)")
     p.add_argument("--num-centers", type=int, default=256, help="patch centres per image at evaluation")
     p.add_argument("--top-k", type=int, default=10, help="anchor cells decoded per patch at evaluation")
     p.add_argument("--out", default=None)
@@ -37,15 +38,16 @@ def main() -> int:
     rows = []
     for v in a.variants.split(","):
         sampler, model = _sampler_for(v, a.patch_size)
-        run = Path(a.runs) / v
-        cfg = TrainConfig(a.data, str(run), steps=a.steps, images=4, per_image=16, bf16=True, warmup=50,
+        run = Path(a.runs) / (v if a.seed == 0 else f"{v}-seed{a.seed}")
+        cfg = TrainConfig(a.data, str(run), steps=a.steps, seed=a.seed, images=4, per_image=16, bf16=True, warmup=50,
                           shift_steps=a.steps // 3, shift_every=max(a.steps // 12, 1), ckpt_every=100,
                           reload_every=0, threads=a.threads, model=model, sampler=sampler)
         tr = train(cfg, resume=True, progress=False)
         det = RNGNetDetector(run / "model.pt", backend="bf16", num_centers=a.num_centers, top_k=a.top_k,
                              threads=a.threads)
         res = eval_split(det, a.split, scenes=a.scenes, progress=False)
-        row = {"variant": v, "AP": res["AP"], "AP0.8": res["AP0.8"], "AP0.4": res["AP0.4"], "images": res["images"],
+        row = {"variant": v, "seed": a.seed, "AP": res["AP"], "AP0.8": res["AP0.8"], "AP0.4": res["AP0.4"],
+               "images": res["images"],
                "train_minutes": tr["wall_s"] / 60.0, "steps": tr["steps"]}
         rows.append(row)
         print(f"{v:<13} AP {row['AP']:6.2f}  AP0.8 {row['AP0.8']:6.2f}  AP0.4 {row['AP0.4']:6.2f}  "
