@@ -5,13 +5,14 @@ collision meshes (``envs/gripper_trial.py`` loads exactly those). This module bu
 (hand body, left and right finger) in the *tip frame* of a grasp: graspnetAPI's axes (x = approach,
 y = closing, z = finger height) with the origin at the fingertip centre ``t + depth * x``; metres.
 
-:func:`hull_penetration` estimates, per grasp, how far the open hand overlaps the objects and the table:
-the largest of (a) the depth of an object's surface sample inside a hand hull (its distance to the hull's
-boundary), (b) the depth of a hand-hull surface sample inside an object (its distance to the object's
-surface samples) and (c) the depth of a hull vertex below the table top. Each is a lower bound of the
-penetration depth that PyBullet's contact solver sees; with 1.5-3 mm samples it is within about a
-millimetre of it for the shallow overlaps that decide a near miss (``benchmarks/physics_agreement.py``
-compares it with PyBullet's own measure).
+:func:`hull_penetration` estimates, per grasp, how far the open hand overlaps the objects: the largest of
+(a) the depth of an object's surface sample inside a hand hull (its distance to the hull's boundary) and
+(b) the depth of a hand-hull surface sample inside an object (its distance to the object's surface samples);
+and, separately, how deep its lowest hull vertex sinks below the table top. Each is a lower bound of the true
+penetration depth; with 1.5-3 mm samples it is within 1.5 mm of it for the shallow overlaps (up to 5 mm)
+that decide a near miss. :func:`hull_collision` turns them into PyBullet's verdict: PyBullet pads every mesh shape with a
+1 mm margin, and the physics trial fails an open hand that it measures more than 2 mm deep
+(``benchmarks/hull_vs_pybullet.py`` and ``tests/test_panda_hulls.py`` compare with PyBullet itself).
 
 It reads the meshes from ``pybullet_data`` without importing pybullet.
 """
@@ -26,13 +27,13 @@ import numpy as np
 import trimesh
 from scipy.spatial import ConvexHull, cKDTree
 
-__all__ = ["Hull", "SceneSolid", "panda_hulls", "hull_penetration", "hull_collision", "PANDA_FINGER_JOINT_Z",
-           "PANDA_SPAWN_TOLERANCE", "PYBULLET_MARGIN"]
+__all__ = ["Hull", "SceneSolid", "panda_hulls", "hull_penetration", "hull_collision", "hull_pad",
+           "PANDA_FINGER_JOINT_Z", "PANDA_SPAWN_TOLERANCE", "PYBULLET_MARGIN"]
 
 #: The finger joints' origin along the hand's z axis (m), from the Panda URDF.
 PANDA_FINGER_JOINT_Z = 0.0584
-#: Overlap (m) of the open hand that PyBullet resolves without a collision: the physics trial's
-#: ``TrialConfig.spawn_penetration_limit`` (``envs/gripper_trial.py``).
+#: Overlap (m) of the open hand, as PyBullet measures it (margins included), that the physics trial tolerates:
+#: its ``TrialConfig.spawn_penetration_limit`` (``envs/gripper_trial.py``).
 PANDA_SPAWN_TOLERANCE = 0.002
 #: PyBullet inflates every mesh collision shape by this much (m; boxes keep their size): its closest-point
 #: distance between the hand and an object is the true gap minus 2 margins, to the table minus 1.

@@ -306,8 +306,10 @@ def _judge(g: GraspSet, i: int, geo: dict[str, Any], caster: Any, T_obj_cam: np.
         wide = objs[((objs > lo) & (objs < hi)).all(axis=1)]
         col = panda_box_test(wide, g.translations, g.rotations, g.widths, g.depths, table=geo["table_plane"])
     elif protocol.collision_model == "panda_hull":
+        if models is None:
+            raise ValueError("the panda_hull collision model needs the scene's object models")
         pen_obj, pen_table = hull_penetration(g.translations, g.rotations, g.widths, g.depths,
-                                              _solids(geo, models or []), table=geo["table_plane"])
+                                              _solids(geo, models), table=geo["table_plane"])
         col = hull_collision(pen_obj, pen_table)
     empty = np.zeros(len(g), dtype=bool)
     if protocol.collision_model == "graspnet" or protocol.empty_thresh > 0:
