@@ -10,8 +10,8 @@ y = closing, z = finger height) with the origin at the fingertip centre ``t + de
 (b) the depth of a hand-hull surface sample inside an object (its distance to the object's surface samples);
 and, separately, how deep its lowest hull vertex sinks below the table top. Each is a lower bound of the true
 penetration depth; with 1.5-3 mm samples it is within 1.5 mm of it for the shallow overlaps (up to 5 mm)
-that decide a near miss. :func:`hull_collision` turns them into PyBullet's verdict: PyBullet pads every mesh shape with a
-1 mm margin, and the physics trial fails an open hand that it measures more than 2 mm deep
+that decide a near miss. :func:`hull_collision` turns them into PyBullet's verdict: PyBullet pads every
+mesh shape with a 1 mm margin, and the physics trial fails an open hand that it measures more than 2 mm deep
 (``benchmarks/hull_vs_pybullet.py`` and ``tests/test_panda_hulls.py`` compare with PyBullet itself).
 
 It reads the meshes from ``pybullet_data`` without importing pybullet.
