@@ -33,9 +33,10 @@ def add_parsers(sub: Any, positive_int: Any) -> None:
     db.add_argument("--seed", type=int, default=10_000, help="scene i uses env seed SEED + i")
     db.add_argument("--worker", default="0/1", help="K/N: build only shards s with s %% N == K (parallel runs)")
     # the choices of dyngrasp.rngnet.data.LABEL_PROTOCOLS, written out: importing it here would load torch
-    db.add_argument("--label-protocol", default="graspnet", choices=["graspnet", "panda"],
-                    help="what a good label is: graspnet (central-line mu, finger and palm boxes; default) or "
-                         "panda (flat-pad mu and no Franka-hand collision, as the AP evaluator's panda protocol)")
+    db.add_argument("--label-protocol", default="graspnet", choices=["graspnet", "panda", "panda-hull"],
+                    help="what a good label is: graspnet (central-line mu, finger and palm boxes; default), "
+                         "panda (flat-pad mu and no Franka-hand collision, as the AP evaluator's panda protocol) or "
+                         "panda-hull (as panda, with the pads on the finger hull's face, as the AP's default)")
     db.add_argument("--max-mu", type=float, default=0.4, help="keep labels with mu <= this (default 0.4)")
     db.add_argument("--no-progress", action="store_true")
     t = sub.add_parser("train", help="train RNGNet on a dataset folder (checkpoints, --resume, CSV log, loss PNG)")

@@ -563,3 +563,27 @@ def test_quality_targets_rank_low_friction_labels_higher():
     assert torch.isfinite(loss)
     with pytest.raises(ValueError, match="quality"):
         rngnet_loss(out, pad_labels([(np.zeros((1, 3)), R, np.zeros(1))], 4), a, a, quality=True)
+
+
+def test_panda_hull_label_protocol_uses_the_hull_pads():
+    """panda-hull labels take the mu of the pads on the finger hull's face; parallel faces still pass at 0.2."""
+    from dyngrasp.objects import get_object
+    from dyngrasp.panda_hulls import hull_pad
+    from dyngrasp.rngnet.data import _panda_rescored
+
+    h = get_object("proc_box_00").dims[2]
+    T = np.eye(4)
+    T[:3, 3] = [0.5, 0.0, h / 2]
+    R_top = np.stack([[0.0, 0.0, -1.0], [0.0, 1.0, 0.0], [1.0, 0.0, 0.0]], axis=1)
+    g = GraspSet(np.array([[0.5, 0.0, h]]), R_top[None], np.array([0.06]), np.array([0.02]), np.ones(1),
+                 np.array([0]), "camera")
+    out = _panda_rescored(g, {0: ("proc_box_00", T)}, PANDA, 0.4, hull_pad())
+    assert len(out) == 1 and np.allclose(out.scores, [1.1 - 0.2])
+    # turned 17 degrees, the jaws meet the box's vertical edges; the flat 4.6 cm pads and the hull's receding
+    # face find different contacts there, and different mu
+    a = 0.3
+    R_turn = np.stack([[0.0, 0.0, -1.0], [np.sin(a), np.cos(a), 0.0], [np.cos(a), -np.sin(a), 0.0]], axis=1)
+    g2 = GraspSet(np.array([[0.5, 0.0, h]]), R_turn[None], np.array([0.07]), np.array([0.02]), np.ones(1),
+                  np.array([0]), "camera")
+    assert np.allclose(_panda_rescored(g2, {0: ("proc_box_00", T)}, PANDA, 1.2).scores, [1.1 - 0.6])
+    assert np.allclose(_panda_rescored(g2, {0: ("proc_box_00", T)}, PANDA, 1.2, hull_pad()).scores, [1.1 - 0.4])

@@ -76,7 +76,7 @@ def training_object_pool(gripper: GripperSpec = PANDA, cache_dir: str | None = N
     return out
 
 
-LABEL_PROTOCOLS = ("graspnet", "panda")
+LABEL_PROTOCOLS = ("graspnet", "panda", "panda-hull")
 
 
 def _scene_labels(scene: dict[str, Any], gripper: GripperSpec, max_mu: float,
@@ -88,7 +88,9 @@ def _scene_labels(scene: dict[str, Any], gripper: GripperSpec, max_mu: float,
     ``graspnet``, the object labels' own central-line mu and the gripper's finger and palm boxes;
     ``panda``, additionally the mu of the flat-pad contact model (:func:`dyngrasp.labels.pad_contacts.pad_scores`)
     and no collision of the Franka hand (:func:`dyngrasp.panda_hand.panda_box_test`, fingers and hand body)
-    with any object's model points or the table."""
+    with any object's model points or the table; ``panda-hull``, as ``panda`` but the mu of the pads on the
+    finger hull's face (:func:`dyngrasp.panda_hulls.hull_pad`, the AP's default protocol). Its collision
+    test stays the hand's boxes, which circumscribe the hulls: a label it keeps is free under both."""
     from ..labels.scene_labels import scene_grasps
 
     if protocol not in LABEL_PROTOCOLS:
@@ -104,29 +106,34 @@ def _scene_labels(scene: dict[str, Any], gripper: GripperSpec, max_mu: float,
         keep = (np.abs(g.depths - LABEL_DEPTH) < 0.004) & (g.scores >= 1.1 - first_mu - 1e-6) & \
                (g.widths <= gripper.max_width)
         g = g[np.nonzero(keep)[0]]
-    if protocol == "panda" and len(g):
-        g = _panda_rescored(g, poses, gripper, max_mu)
+    if protocol in ("panda", "panda-hull") and len(g):
+        from ..labels.pad_contacts import PANDA_PAD
+        from ..panda_hulls import hull_pad
+
+        g = _panda_rescored(g, poses, gripper, max_mu, hull_pad() if protocol == "panda-hull" else PANDA_PAD)
     return g.translations, g.rotations, g.widths, g.scores
 
 
 def _panda_rescored(g: GraspSet, poses: dict[int, tuple[str, np.ndarray]], gripper: GripperSpec,
-                    max_mu: float) -> GraspSet:
-    """World-frame labels ``g`` (object ids set) rescored with the flat-pad mu (score 1.1 - mu, kept when
+                    max_mu: float, pad: Any = None) -> GraspSet:
+    """World-frame labels ``g`` (object ids set) rescored with the flat-pad mu of ``pad`` (a
+    :class:`~dyngrasp.labels.pad_contacts.PadGeometry`; None: ``PANDA_PAD``) (score 1.1 - mu, kept when
     0 < mu <= max_mu) and without those whose Franka hand hits an object's model points or the table (z = 0)."""
     from ..evaluation.ap import model_points
     from ..geometry import invert_transform, transform_points
     from ..labels.antipodal import MeshCaster
-    from ..labels.pad_contacts import pad_scores
+    from ..labels.pad_contacts import PANDA_PAD, pad_scores
     from ..objects import get_object
     from ..panda_hand import PANDA_MAX_WIDTH, panda_box_test
 
+    pad = PANDA_PAD if pad is None else pad
     mu = np.full(len(g), -1.0)
     for oid, (name, T) in poses.items():
         idx = np.nonzero(g.object_ids == oid)[0]
         if len(idx) == 0:
             continue
         go = g[idx].transformed(invert_transform(T), "object")
-        mu[idx] = pad_scores(MeshCaster(get_object(name).mesh(), name=name), go).mu
+        mu[idx] = pad_scores(MeshCaster(get_object(name).mesh(), name=name), go, pad).mu
     ok = np.nonzero((mu > 0) & (mu <= max_mu + 1e-6))[0]
     g, mu = g[ok], mu[ok]
     cloud = np.concatenate([transform_points(T, model_points(n)) for n, T in poses.values()])
