@@ -20,12 +20,16 @@ It reads the meshes from ``pybullet_data`` without importing pybullet.
 from __future__ import annotations
 
 import functools
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 import trimesh
 from scipy.spatial import ConvexHull, cKDTree
+
+if TYPE_CHECKING:
+    from .labels.pad_contacts import PadGeometry
 
 __all__ = ["Hull", "SceneSolid", "panda_hulls", "hull_penetration", "hull_collision", "hull_pad",
            "PANDA_FINGER_JOINT_Z", "PANDA_SPAWN_TOLERANCE", "PYBULLET_MARGIN"]
@@ -107,7 +111,7 @@ class SceneSolid:
     ``lo``, ``hi`` around it."""
 
     points: np.ndarray
-    inside: object
+    inside: Callable[[np.ndarray], np.ndarray]
     lo: np.ndarray
     hi: np.ndarray
 
@@ -162,7 +166,7 @@ def hull_collision(objects: np.ndarray, table: np.ndarray, tolerance: float = PA
 
 
 @functools.lru_cache(maxsize=4)
-def hull_pad(rows: int = 6, cols: int = 5):
+def hull_pad(rows: int = 6, cols: int = 5) -> PadGeometry:
     """The flat-pad contact model's :class:`~dyngrasp.labels.pad_contacts.PadGeometry` with its rays on the
     inner face of PyBullet's finger hull: the face is flat for the first 1.8 cm behind the fingertip, then
     recedes by about 2 mm toward the hand; ``recess`` holds that offset per ray (NaN where the hull has no

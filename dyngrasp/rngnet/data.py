@@ -107,10 +107,9 @@ def _scene_labels(scene: dict[str, Any], gripper: GripperSpec, max_mu: float,
                (g.widths <= gripper.max_width)
         g = g[np.nonzero(keep)[0]]
     if protocol in ("panda", "panda-hull") and len(g):
-        from ..labels.pad_contacts import PANDA_PAD
         from ..panda_hulls import hull_pad
 
-        g = _panda_rescored(g, poses, gripper, max_mu, hull_pad() if protocol == "panda-hull" else PANDA_PAD)
+        g = _panda_rescored(g, poses, gripper, max_mu, hull_pad() if protocol == "panda-hull" else None)
     return g.translations, g.rotations, g.widths, g.scores
 
 
