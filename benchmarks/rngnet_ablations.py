@@ -1,10 +1,13 @@
 """RNGNet ablations at one shared reduced budget: train each variant, then AP on the first scenes of a split.
 
     python benchmarks/rngnet_ablations.py --data out/rngnet_data --steps 400 --scenes 5 --split similar \\
-        [--variants none,no-norm,fixed-size,no-scale-aug,no-gate,depth-only] [--out out/ablations.json]
+        [--variants none,no-norm,fixed-size,...] [--out out/ablations.json]
 
 Every variant trains from scratch with the same seed, steps, batch and patch size (runs in
-``out/ablations/<variant>``, resumable); the table reports AP / AP0.8 / AP0.4 (percent).
+``out/ablations/<variant>``, resumable); the table reports AP / AP0.8 / AP0.4 (percent). A variant is an
+ablation of ``dyngrasp.cli_rngnet.ABLATIONS`` or several joined by '+'. The default list holds the rows of the
+paper's two cumulative tables: Normalized Grasp Space (none of Norm / Adapt / Rand, then Norm, Norm + Adapt, all
+three) and input modality (Z, Z + XY, Z + XY + RGB without the gate, then with it).
 """
 
 from __future__ import annotations
@@ -14,6 +17,9 @@ import json
 import sys
 from pathlib import Path
 
+PAPER_ROWS = ("fixed-size+no-scale-aug+no-norm", "fixed-size+no-scale-aug", "no-scale-aug", "none",
+              "z-only+no-gate", "depth-only+no-gate", "no-gate")
+
 
 def main() -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
@@ -22,7 +28,7 @@ def main() -> int:
     p.add_argument("--scenes", type=int, default=5)
     p.add_argument("--split", default="similar")
     p.add_argument("--patch-size", type=int, default=32)
-    p.add_argument("--variants", default="none,no-norm,fixed-size,no-scale-aug,no-gate,depth-only")
+    p.add_argument("--variants", default=",".join(PAPER_ROWS))
     p.add_argument("--runs", default="out/ablations")
     p.add_argument("--threads", type=int, default=1, help="torch threads for training")
     p.add_argument("--seed", type=int, default=0, help="training seed (runs of seed k > 0 go to RUNS/<variant>-seedk)")

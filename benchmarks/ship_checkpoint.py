@@ -1,6 +1,7 @@
 """Copy a trained RNGNet ``model.pt`` into the package as the shipped checkpoint, with its JSON card.
 
-    python benchmarks/ship_checkpoint.py --run out/rngnet_main --data out/rngnet_data [--ap ap_seen.json ...]
+    python benchmarks/ship_checkpoint.py --run out/rngnet_main --data out/rngnet_data [--ap ap_seen.json ...] \\
+        [--name rngnet_panda_fast]
 
 The card records the training data (scenes, images, labels, objects: seen split only), the budget
 (steps, patches, wall time, machine) and, when given, the AP results of ``dyngrasp eval-ap --out``.
@@ -16,6 +17,8 @@ from pathlib import Path
 
 import torch
 
+_WIDTHS = {32: "half-width", 16: "quarter-width"}
+
 
 def main() -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
@@ -24,6 +27,7 @@ def main() -> int:
     p.add_argument("--ap", nargs="*", default=[])
     p.add_argument("--note", default=None, help="free text recorded in the card")
     p.add_argument("--eval", default=None, help="the detector settings the AP files were measured with")
+    p.add_argument("--name", default="rngnet_panda", help="file stem: rngnet_panda or rngnet_panda_fast")
     p.add_argument("--dest", default=str(Path(__file__).resolve().parents[1] / "dyngrasp/rngnet/checkpoints"))
     a = p.parse_args()
     run, data = Path(a.run), Path(a.data)
@@ -37,8 +41,10 @@ def main() -> int:
             images += len(d["K"])
             labels += len(d["grasp_t"])
     tc = ck["train_config"]
+    width = int(ck["model_config"].get("width", 32))
     card = {
-        "model": "RNGNet (half-width ResNet-18, stride-1 5x5 stem, Point-wise Gates), dyngrasp reimplementation",
+        "model": f"RNGNet ({_WIDTHS.get(width, f'{width}-channel')} ResNet-18, stride-1 5x5 stem, Point-wise Gates), "
+                 "dyngrasp reimplementation",
         "parameters": int(sum(v.numel() for k, v in ck["model"].items()
                               if "running" not in k and "num_batches" not in k)),
         "gripper": "Franka Panda (0.08 m opening), w_ref = 0.06 m",
@@ -72,10 +78,10 @@ def main() -> int:
     dest = Path(a.dest)
     dest.mkdir(parents=True, exist_ok=True)
     slim = {k: v for k, v in ck.items() if k != "optimizer"}
-    torch.save(slim, dest / "rngnet_panda.pt")
-    (dest / "rngnet_panda.json").write_text(json.dumps(card, indent=1) + "\n")
-    size = (dest / "rngnet_panda.pt").stat().st_size / 1e6
-    print(f"wrote {dest / 'rngnet_panda.pt'} ({size:.1f} MB) and rngnet_panda.json")
+    torch.save(slim, dest / f"{a.name}.pt")
+    (dest / f"{a.name}.json").write_text(json.dumps(card, indent=1) + "\n")
+    size = (dest / f"{a.name}.pt").stat().st_size / 1e6
+    print(f"wrote {dest / a.name}.pt ({size:.1f} MB) and {a.name}.json")
     return 0
 
 

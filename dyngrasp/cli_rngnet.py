@@ -8,6 +8,7 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 from pathlib import Path
 from typing import Any
@@ -50,7 +51,11 @@ def add_parsers(sub: Any, positive_int: Any) -> None:
     t.add_argument("--max-minutes", type=float, default=None, help="stop (and checkpoint) after this wall time")
     t.add_argument("--bf16", action="store_true", help="bfloat16 autocast forward")
     t.add_argument("--ablation", default="none",
-                   choices=["none", "no-norm", "fixed-size", "no-scale-aug", "no-gate", "depth-only"])
+                   help="none, or ablations joined by '+': no-norm, no-scale-norm, fixed-size, no-scale-aug, "
+                        "no-gate, depth-only, z-only")
+    t.add_argument("--width", type=positive_int, default=32,
+                   help="channels of the first stage (32: half-width ResNet-18, the paper's; 16: quarter width, "
+                        "about 2-3x faster)")
     t.add_argument("--seed", type=int, default=0)
     t.add_argument("--threads", type=positive_int, default=2,
                    help="torch threads (default 2; use 1 when other jobs share the CPU: waiting threads spin)")
@@ -67,28 +72,39 @@ def add_parsers(sub: Any, positive_int: Any) -> None:
         x.add_argument(f"--{k}", type=float, required=True, help="intrinsics (pixels)")
     x.add_argument("--depth-scale", type=float, default=0.001, help="metres per depth unit (default 0.001: mm)")
     x.add_argument("--gripper-width", type=float, default=0.08, help="max opening (m); sets w_ref = 0.75 x width")
-    x.add_argument("--checkpoint", default=None, help="model.pt (default: the shipped checkpoint)")
+    x.add_argument("--checkpoint", default=None, help="model.pt or a shipped name: panda (default), panda-fast")
     x.add_argument("--num-centers", type=positive_int, default=48)
     x.add_argument("--top", type=positive_int, default=10, help="grasps drawn on the overlay")
     x.add_argument("--out", required=True, help="grasps JSON path; the overlay goes beside it as .png")
 
 
+ABLATIONS = {
+    "none": ({}, {}),
+    "no-norm": ({"normalise": False, "centre": False}, {}),
+    "no-scale-norm": ({"normalise": False}, {}),
+    "fixed-size": ({"adaptive": False}, {}),
+    "no-scale-aug": ({"scale_aug": False}, {}),
+    "no-gate": ({}, {"gate": False}),
+    "depth-only": ({}, {"inputs": "xyz"}),
+    "z-only": ({}, {"inputs": "z"}),
+}
+"""Each ablation's SamplerConfig / ModelConfig overrides. no-norm: camera-frame XYZ in metres (the paper's "without
+Patch Normalization"); no-scale-norm: XYZ re-centred but divided by the fixed w_ref, not the patch's w."""
+
+
 def _sampler_for(ablation: str, patch_size: int) -> tuple[Any, Any]:
+    """SamplerConfig and ModelConfig of an ablation: one name of ``ABLATIONS`` or several joined by '+'
+    (``fixed-size+no-scale-aug``: both switched off)."""
     from .rngnet.model import ModelConfig
     from .rngnet.sampler import SamplerConfig
 
-    s = {"patch_size": patch_size}
+    s: dict[str, Any] = {"patch_size": patch_size}
     m: dict[str, Any] = {}
-    if ablation == "no-norm":
-        s["normalise"] = False
-    elif ablation == "fixed-size":
-        s["adaptive"] = False
-    elif ablation == "no-scale-aug":
-        s["scale_aug"] = False
-    elif ablation == "no-gate":
-        m["gate"] = False
-    elif ablation == "depth-only":
-        m["inputs"] = "xyz"
+    for name in ablation.split("+"):
+        if name not in ABLATIONS:
+            raise UserError(f"unknown ablation {name!r}; choose from {', '.join(ABLATIONS)} (join several with '+')")
+        s.update(ABLATIONS[name][0])
+        m.update(ABLATIONS[name][1])
     return SamplerConfig(**s), ModelConfig(**m)
 
 
@@ -115,6 +131,7 @@ def train_cmd(args: argparse.Namespace) -> int:
     if not Path(args.data).is_dir():
         raise UserError(f"--data {args.data}: no such folder")
     sampler, model = _sampler_for(args.ablation, args.patch_size)
+    model = dataclasses.replace(model, width=args.width)
     cfg = TrainConfig(args.data, args.out, steps=args.steps, images=args.images, per_image=args.per_image,
                       lr=args.lr, seed=args.seed, bf16=args.bf16, max_minutes=args.max_minutes, model=model,
                       sampler=sampler, threads=args.threads, init=args.init,

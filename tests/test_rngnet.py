@@ -17,7 +17,13 @@ from dyngrasp.rngnet.anchors import (
     rotation_matrices,
     shift_anchors,
 )
-from dyngrasp.rngnet.detector import CheckpointError, RNGNetDetector, load_checkpoint
+from dyngrasp.rngnet.detector import (
+    SHIPPED_CHECKPOINTS,
+    CheckpointError,
+    RNGNetDetector,
+    default_checkpoint,
+    load_checkpoint,
+)
 from dyngrasp.rngnet.model import ModelConfig, RNGNet
 from dyngrasp.rngnet.patches import extract_patches, lift_pixels, project_points, source_map
 from dyngrasp.rngnet.sampler import pad_labels
@@ -157,6 +163,15 @@ def test_checkpoint_errors(tmp_path):
     (tmp_path / "junk.pt").write_bytes(b"not a checkpoint")
     with pytest.raises(CheckpointError, match="cannot read"):
         load_checkpoint(tmp_path / "junk.pt")
+    with pytest.raises(CheckpointError, match="no shipped RNGNet checkpoint named 'pand'"):
+        default_checkpoint("pand")
+
+
+def test_shipped_checkpoints_load_by_name():
+    for name in SHIPPED_CHECKPOINTS:
+        net, ck = load_checkpoint(name)
+        assert ck["format"] and net.cfg.width in (16, 32)
+    assert load_checkpoint(None)[1]["model_config"] == load_checkpoint("panda")[1]["model_config"]
 
 
 def test_detector_bad_input_and_empty_frame(tmp_path):
@@ -587,3 +602,66 @@ def test_panda_hull_label_protocol_uses_the_hull_pads():
                   np.array([0]), "camera")
     assert np.allclose(_panda_rescored(g2, {0: ("proc_box_00", T)}, PANDA, 1.2).scores, [1.1 - 0.6])
     assert np.allclose(_panda_rescored(g2, {0: ("proc_box_00", T)}, PANDA, 1.2, hull_pad()).scores, [1.1 - 0.4])
+
+
+def test_uncentred_patches_keep_camera_xyz_in_metres():
+    from dyngrasp.rngnet.patches import gather_patches
+
+    d, rgb = _scene()
+    c = lift_pixels(d, K, [[300, 170], [200, 100]])
+    raw = gather_patches(rgb, d, K, c, 0.06, 16, centred=False)
+    ngs = gather_patches(rgb, d, K, c, 0.06, 16)
+    valid = raw[:, 5] > 0
+    # NGS = (camera XYZ - centre) / w_ref on pixels with depth; both 0 elsewhere
+    np.testing.assert_allclose((raw[:, 3:] - c[:, :, None, None]) / 0.06 * valid[:, None], ngs[:, 3:], atol=1e-5)
+    assert np.all(raw[:, 3:][~np.broadcast_to(valid[:, None], raw[:, 3:].shape)] == 0)
+    tor = extract_patches(source_map(rgb, d, K), K, torch.from_numpy(c).float(), 0.06, 16, centred=False).numpy()
+    np.testing.assert_array_equal(raw, tor)
+
+
+def test_ablations_combine_and_reject_unknown_names():
+    from dyngrasp.cli_rngnet import UserError, _sampler_for
+    from dyngrasp.rngnet.sampler import SamplerConfig
+
+    s, m = _sampler_for("fixed-size+no-scale-aug+no-norm", 32)
+    assert (s.adaptive, s.scale_aug, s.normalise, s.centre, m.gate) == (False, False, False, False, True)
+    s, m = _sampler_for("z-only+no-gate", 16)
+    assert (m.inputs, m.gate, s.patch_size, s.centre) == ("z", False, 16, True)
+    with pytest.raises(UserError, match="no-nrom"):
+        _sampler_for("no-gate+no-nrom", 32)
+    with pytest.raises(ValueError, match="normalise=False"):
+        SamplerConfig(centre=False)
+
+
+def test_z_only_model_ignores_rgb_and_xy():
+    torch.manual_seed(0)
+    net = RNGNet(ModelConfig(width=8, embed=32, inputs="z")).eval()
+    x = torch.randn(3, 6, 16, 16)
+    y = x.clone()
+    y[:, :5] = torch.randn(3, 5, 16, 16)
+    with torch.no_grad():
+        a, b = net(x), net(y)
+    for k in a:
+        torch.testing.assert_close(a[k], b[k])
+
+
+def test_uncentred_sampler_patches_hold_camera_xyz_and_the_detector_cuts_them_alike(tmp_path):
+    """The no-norm ablation end to end: its training patches hold camera-frame metres, its labels the fixed
+    w_ref's units, and a detector loading its checkpoint cuts the same kind of patch."""
+    from dyngrasp.rngnet.data import load_shards
+    from dyngrasp.rngnet.sampler import PatchSampler, SamplerConfig
+
+    _fake_dataset(tmp_path)
+    sc = SamplerConfig(patch_size=16, normalise=False, centre=False, noise_max=0.0, dropout_max=0.0,
+                       rotate_aug=False, centre_depth_aug=False)
+    x, _ = PatchSampler(load_shards(str(tmp_path)), sc, seed=0).batch(1, 4)
+    z = x[:, 5]
+    assert float(z[z > 0].min()) > 0.5  # depths in metres (the scene lies 0.65-0.7 m away), not NGS units
+    cfg = TrainConfig(str(tmp_path), str(tmp_path / "raw"), steps=1, images=1, per_image=4, warmup=1, threads=1,
+                      model=ModelConfig(width=8, embed=32), sampler=sc)
+    train(cfg, progress=False)
+    det = RNGNetDetector(tmp_path / "raw" / "model.pt", backend="eager")
+    assert not det.centred and not det.normalise
+    d, rgb = _scene()
+    p = det._patches(rgb, d, K, lift_pixels(d, K, [[300, 170]]))
+    assert 0.6 < float(p[0, 5][p[0, 5] > 0].min()) < 0.7

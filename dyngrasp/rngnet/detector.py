@@ -33,7 +33,7 @@ from .patches import (
 from .train import CHECKPOINT_FORMAT
 
 __all__ = ["RNGNetDetector", "default_checkpoint", "load_checkpoint", "CheckpointError", "make_forward", "BACKENDS",
-           "export_onnx", "ort_session"]
+           "export_onnx", "ort_session", "SHIPPED_CHECKPOINTS"]
 
 CENTER_MODES = ("auto", "uniform", "fps")
 BACKENDS = ("eager", "channels-last", "bf16", "torchscript", "torchscript-bf16", "onnx", "onnx-int8")
@@ -137,16 +137,25 @@ class CheckpointError(RuntimeError):
     """A checkpoint is missing, unreadable or does not match the network."""
 
 
-def default_checkpoint() -> Path:
-    """The checkpoint shipped with the package (trained on the seen objects, Panda w_ref 0.06 m)."""
-    return Path(str(resources.files("dyngrasp.rngnet") / "checkpoints" / "rngnet_panda.pt"))
+#: the checkpoints shipped with the package, by name (see their JSON cards beside them)
+SHIPPED_CHECKPOINTS = {"panda": "rngnet_panda.pt"}
+
+
+def default_checkpoint(name: str = "panda") -> Path:
+    """A checkpoint shipped with the package (trained on the seen objects, Panda w_ref 0.06 m): ``panda`` (the
+    half-width network, the default) or ``panda-fast`` (quarter width, for the closed loop's frame rate)."""
+    if name not in SHIPPED_CHECKPOINTS:
+        raise CheckpointError(f"no shipped RNGNet checkpoint named {name!r}; shipped: {', '.join(SHIPPED_CHECKPOINTS)}")
+    return Path(str(resources.files("dyngrasp.rngnet") / "checkpoints" / SHIPPED_CHECKPOINTS[name]))
 
 
 def load_checkpoint(path: str | Path | None = None) -> tuple[RNGNet, dict[str, Any]]:
-    """Network (eval mode) and checkpoint dict; clear errors for a missing file or mismatched weights."""
-    p = Path(path) if path is not None else default_checkpoint()
+    """Network (eval mode) and checkpoint dict of a ``model.pt`` path or a shipped name (None: ``panda``); clear
+    errors for a missing file or mismatched weights."""
+    shipped = path is None or (isinstance(path, str) and path in SHIPPED_CHECKPOINTS)
+    p = default_checkpoint(path or "panda") if shipped else Path(path)
     if not p.exists():
-        hint = " (the shipped checkpoint is missing: reinstall dyngrasp)" if path is None else ""
+        hint = " (the shipped checkpoint is missing: reinstall dyngrasp)" if shipped else ""
         raise CheckpointError(f"RNGNet checkpoint not found: {p}{hint}")
     try:
         ck = torch.load(p, map_location="cpu", weights_only=False)
@@ -187,7 +196,8 @@ def load_checkpoint(path: str | Path | None = None) -> tuple[RNGNet, dict[str, A
 class RNGNetDetector:
     """RNGNet grasp detector (implements ``GraspDetector``).
 
-    checkpoint: path of a ``model.pt`` (None: the shipped one). gripper: sets w_ref (NGS), so a scaled
+    checkpoint: path of a ``model.pt``, or the name of a shipped one (None: ``panda``; ``panda-fast``: the
+    quarter-width network, see :data:`SHIPPED_CHECKPOINTS`). gripper: sets w_ref (NGS), so a scaled
     gripper gets a proportionally larger receptive field without retraining. num_centers: patches per frame.
     patch_size: S (None: the size the checkpoint was trained at). center_mode: ``auto`` (uniform inside
     ``mask`` when given, else farthest-point samples of the foreground), ``uniform`` or ``fps``. top_k: anchor
@@ -238,6 +248,7 @@ class RNGNetDetector:
         self.adaptive = bool(sc.get("adaptive", True))
         self.fixed_side_px = float(sc.get("fixed_side_px", 110.0))
         self.normalise = bool(sc.get("normalise", True))
+        self.centred = bool(sc.get("centre", True))
         self.trained_w_ref = float(ck.get("w_ref", PANDA.w_ref))
         self.gripper, self.num_centers, self.center_mode = gripper, int(num_centers), center_mode
         self.top_k, self.collision_check, self.nms, self.seed = int(top_k), collision_check, nms, seed
@@ -271,8 +282,8 @@ class RNGNetDetector:
     def _patches(self, rgb: np.ndarray, depth: np.ndarray, K: np.ndarray, c: np.ndarray) -> np.ndarray:
         """The network input (M, 6, S, S) at camera-frame centres ``c`` (M, 3)."""
         x = gather_patches(rgb, depth, K, c, self.gripper.w_ref, self.patch_size, adaptive=self.adaptive,
-                           fixed_side_px=self.fixed_side_px)
-        if not self.normalise:
+                           fixed_side_px=self.fixed_side_px, centred=self.centred)
+        if not self.normalise and self.centred:
             x[:, 3:] *= self.gripper.w_ref / self.trained_w_ref
         return x
 

@@ -25,7 +25,8 @@ __all__ = ["ModelConfig", "RNGNet"]
 class ModelConfig:
     """Architecture switches (the ablations flip them).
 
-    inputs: ``rgbxyz`` (6 channels) or ``xyz`` (depth only). gate: Point-wise Gates before each stage.
+    inputs: ``rgbxyz`` (6 channels), ``xyz`` (depth only) or ``z`` (the depth channel alone: the paper's
+    Z-only row; its gates, if on, see only z). gate: Point-wise Gates before each stage.
     width: channels of the first stage (32 = half-width ResNet-18). embed: head width."""
 
     inputs: str = "rgbxyz"
@@ -35,8 +36,8 @@ class ModelConfig:
     anchors: int = ANCHORS
 
     def __post_init__(self) -> None:
-        if self.inputs not in ("rgbxyz", "xyz"):
-            raise ValueError(f"ModelConfig.inputs must be 'rgbxyz' or 'xyz', got {self.inputs!r}")
+        if self.inputs not in ("rgbxyz", "xyz", "z"):
+            raise ValueError(f"ModelConfig.inputs must be 'rgbxyz', 'xyz' or 'z', got {self.inputs!r}")
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -67,10 +68,10 @@ class _Block(nn.Module):
 class _Gate(nn.Module):
     """Per-pixel, per-channel sigmoid gate computed from the normalised XYZ alone."""
 
-    def __init__(self, c: int) -> None:
+    def __init__(self, c: int, cin: int = 3) -> None:
         super().__init__()
         h = max(c // 2, 8)
-        self.mlp = nn.Sequential(nn.Conv2d(3, h, 1), nn.BatchNorm2d(h), _act(), nn.Conv2d(h, c, 1), nn.BatchNorm2d(c),
+        self.mlp = nn.Sequential(nn.Conv2d(cin, h, 1), nn.BatchNorm2d(h), _act(), nn.Conv2d(h, c, 1), nn.BatchNorm2d(c),
                                  _act(), nn.Conv2d(c, c, 1), nn.Sigmoid())
 
     def forward(self, feat: torch.Tensor, xyz: torch.Tensor) -> torch.Tensor:
@@ -92,7 +93,8 @@ class RNGNet(nn.Module):
         self.cfg = cfg = cfg or ModelConfig()
         w = cfg.width
         half = w // 2
-        self.embed_xyz = nn.Sequential(nn.Conv2d(3, half, 1, bias=False), nn.BatchNorm2d(half))
+        geo = 1 if cfg.inputs == "z" else 3
+        self.embed_xyz = nn.Sequential(nn.Conv2d(geo, half, 1, bias=False), nn.BatchNorm2d(half))
         self.embed_rgb = nn.Sequential(nn.Conv2d(3, half, 1, bias=False), nn.BatchNorm2d(half)) \
             if cfg.inputs == "rgbxyz" else None
         cin = w if cfg.inputs == "rgbxyz" else half
@@ -100,7 +102,7 @@ class RNGNet(nn.Module):
         chans = [w, 2 * w, 4 * w, 8 * w]
         ins = [w] + chans[:-1]
         self.stages = nn.ModuleList(nn.Sequential(_Block(i, o, 2), _Block(o, o, 1)) for i, o in zip(ins, chans))
-        self.gates = nn.ModuleList(_Gate(i) for i in ins) if cfg.gate else None
+        self.gates = nn.ModuleList(_Gate(i, geo) for i in ins) if cfg.gate else None
         feat, e = chans[-1], cfg.embed
         self.proj = nn.Linear(feat, e) if feat != e else nn.Identity()
         self.theta_cls = _mlp(e, THETA_BINS, e)
@@ -128,7 +130,7 @@ class RNGNet(nn.Module):
             nn.init.constant_(head[-1].bias, -float(np.log(99.0)))
 
     def features(self, x: torch.Tensor) -> torch.Tensor:
-        xyz = x[:, 3:6]
+        xyz = x[:, 5:6] if self.cfg.inputs == "z" else x[:, 3:6]
         f = self.embed_xyz(xyz)
         if self.embed_rgb is not None:
             f = torch.cat([self.embed_rgb(x[:, :3]), f], dim=1)

@@ -73,7 +73,8 @@ def project_points(points: np.ndarray, K: np.ndarray) -> np.ndarray:
 def extract_patches(source: torch.Tensor, K: np.ndarray, centres: torch.Tensor, w_ref: torch.Tensor | float,
                     size: int = 64, rotation: torch.Tensor | None = None, adaptive: bool = True,
                     fixed_side_px: float = 96.0, noise: torch.Tensor | None = None,
-                    dropout: torch.Tensor | None = None, generator: torch.Generator | None = None) -> torch.Tensor:
+                    dropout: torch.Tensor | None = None, generator: torch.Generator | None = None,
+                    centred: bool = True) -> torch.Tensor:
     """NGS patches (M, 6, size, size) of one image.
 
     source: (6, H, W) from :func:`source_map`. centres: (M, 3) camera points (m). w_ref: scalar or (M,)
@@ -82,7 +83,8 @@ def extract_patches(source: torch.Tensor, K: np.ndarray, centres: torch.Tensor, 
     in-plane angles (rad): the patch is cut from a camera rolled by that angle about its optical axis,
     and its XYZ is expressed in the rolled camera, so labels rotate with R' = Rz(-angle) R.
     noise / dropout: optional (M,) depth-noise sigma (m) and pixel-dropout probability per patch (training
-    augmentation: a noisy pixel moves along its ray)."""
+    augmentation: a noisy pixel moves along its ray). centred: False keeps XYZ in the (rolled) camera frame in
+    metres, neither re-centred nor divided by w_ref (the no-normalisation ablation)."""
     m = len(centres)
     if m == 0:
         return torch.zeros((0, 6, size, size))
@@ -113,7 +115,7 @@ def extract_patches(source: torch.Tensor, K: np.ndarray, centres: torch.Tensor, 
         xyz = torch.where(valid, xyz * (zn / z.clamp(min=1e-6)), xyz)
     if dropout is not None:
         valid = valid & (torch.rand(valid.shape, generator=generator) >= dropout[:, None, None, None])
-    rel = (xyz - c[:, :, None, None]) / w_ref[:, None, None, None]
+    rel = (xyz - c[:, :, None, None]) / w_ref[:, None, None, None] if centred else xyz
     if rotation is not None:
         cr, sr = torch.cos(rotation)[:, None, None], torch.sin(rotation)[:, None, None]
         x, y = rel[:, 0], rel[:, 1]
@@ -125,11 +127,12 @@ def extract_patches(source: torch.Tensor, K: np.ndarray, centres: torch.Tensor, 
 
 
 def gather_patches(rgb: np.ndarray, depth: np.ndarray, K: np.ndarray, centres: np.ndarray, w_ref: float,
-                   size: int = 64, adaptive: bool = True, fixed_side_px: float = 96.0) -> np.ndarray:
+                   size: int = 64, adaptive: bool = True, fixed_side_px: float = 96.0,
+                   centred: bool = True) -> np.ndarray:
     """NGS patches (M, 6, size, size) float32 of one image, as :func:`extract_patches` without augmentation
     (same nearest-pixel sampling and values), but gathered with NumPy from ``rgb`` (H, W, 3) uint8 and ``depth``
     (H, W) directly: no full-image XYZ map is built and torch's thread pool is not touched (on a busy 2-core
-    machine its parallel regions cost more than the work here)."""
+    machine its parallel regions cost more than the work here). centred: as in :func:`extract_patches`."""
     c = np.asarray(centres, dtype=np.float32).reshape(-1, 3)
     m = len(c)
     if m == 0:
@@ -170,10 +173,11 @@ def gather_patches(rgb: np.ndarray, depth: np.ndarray, K: np.ndarray, centres: n
     x = ((iu.astype(np.float32) - K[0, 2]) / K[0, 0] * zz).astype(np.float32)
     y = ((iv.astype(np.float32) - K[1, 2]) / K[1, 1] * zz).astype(np.float32)
     valid = zz > 0
-    wr = np.float32(w_ref)
-    out[:, 3] = np.where(valid, (x - c[:, 0, None, None]) / wr, np.float32(0))
-    out[:, 4] = np.where(valid, (y - c[:, 1, None, None]) / wr, np.float32(0))
-    out[:, 5] = np.where(valid, (zz - c[:, 2, None, None]) / wr, np.float32(0))
+    wr = np.float32(w_ref) if centred else np.float32(1)
+    ref = c if centred else np.zeros_like(c)
+    out[:, 3] = np.where(valid, (x - ref[:, 0, None, None]) / wr, np.float32(0))
+    out[:, 4] = np.where(valid, (y - ref[:, 1, None, None]) / wr, np.float32(0))
+    out[:, 5] = np.where(valid, (zz - ref[:, 2, None, None]) / wr, np.float32(0))
     return out
 
 

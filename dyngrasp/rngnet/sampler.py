@@ -28,7 +28,9 @@ class SamplerConfig:
     """patch_size: S. max_labels: label slots per patch. kind_probs: chance that a centre is drawn
     near a label / on an object / anywhere. noise_max: depth noise sigma ~ U(0, noise_max) (m).
     fixed_side_px: patch side when ``adaptive`` is False. normalise: divide XYZ and labels by the
-    patch's w (NGS) or by the fixed w_ref (the no-normalisation ablation)."""
+    patch's w (NGS) or by the fixed w_ref (the no-scale-normalisation ablation). centre: re-centre XYZ on the
+    patch centre; False keeps camera-frame XYZ in metres, the paper's "without Patch Normalization" (needs
+    ``normalise=False``: labels are then in units of the fixed w_ref)."""
 
     patch_size: int = 32
     max_labels: int = 48
@@ -41,6 +43,11 @@ class SamplerConfig:
     adaptive: bool = True
     fixed_side_px: float = 110.0
     normalise: bool = True
+    centre: bool = True
+
+    def __post_init__(self) -> None:
+        if not self.centre and self.normalise:
+            raise ValueError("SamplerConfig(centre=False) keeps XYZ in metres, so it needs normalise=False")
 
 
 class PatchSampler:
@@ -92,8 +99,8 @@ class PatchSampler:
                                   cfg.patch_size, torch.from_numpy(rot).float(), cfg.adaptive, cfg.fixed_side_px,
                                   noise=torch.from_numpy(rng.uniform(0, cfg.noise_max, n)).float(),
                                   dropout=torch.from_numpy(rng.uniform(0, cfg.dropout_max, n)).float(),
-                                  generator=self.gen)
-        if not cfg.normalise:  # undo the division by w, use the fixed reference instead
+                                  generator=self.gen, centred=cfg.centre)
+        if not cfg.normalise and cfg.centre:  # undo the division by w, use the fixed reference instead
             patches[:, 3:] *= torch.from_numpy(w / g.w_ref).float()[:, None, None, None]
         labels = []
         tree = self._tree(i)
