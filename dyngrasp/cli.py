@@ -156,6 +156,8 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--patch-size", type=_positive_int, default=None, help="rngnet: S (default: the checkpoint's)")
     ap.add_argument("--num-centers", type=_positive_int, default=None, help="rngnet: patches per frame (default 48)")
     ap.add_argument("--top-k", type=_positive_int, default=None, help="rngnet: anchor cells per patch (default 10)")
+    ap.add_argument("--grasp-depth", type=float, default=None,
+                    help="rngnet: fingertip depth beyond the grasp point (m; default: the detector's)")
     ap.add_argument("--backend", default=None,
                     help="rngnet: auto (default) | eager | channels-last | bf16 | torchscript | "
                          "torchscript-bf16 | onnx | onnx-int8")
@@ -253,7 +255,7 @@ def _eval_ap(args: argparse.Namespace) -> int:
     with _stdout_to_stderr():  # PyBullet's banner
         opts = {k: v for k, v in (("checkpoint", args.checkpoint), ("patch_size", args.patch_size),
                                   ("backend", args.backend), ("num_centers", args.num_centers),
-                                  ("top_k", args.top_k)) if v is not None}
+                                  ("top_k", args.top_k), ("grasp_depth", args.grasp_depth)) if v is not None}
         if opts and args.detector != "rngnet":
             raise BenchError(f"--{next(iter(opts)).replace('_', '-')} applies to --detector rngnet only")
         if args.depth_noise < 0:

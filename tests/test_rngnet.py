@@ -237,6 +237,25 @@ def test_width_margin_opens_each_jaw_beyond_the_predicted_width(tmp_path):
         RNGNetDetector(width_margin=-0.01, **kw)
 
 
+def test_grasp_depth_keeps_the_grasp_points_and_sets_the_fingertip_depth(tmp_path):
+    path = tmp_path / "m.pt"
+    _tiny_checkpoint(path, seed=1)
+    d, rgb = _scene()
+    kw = dict(checkpoint=path, num_centers=16, patch_size=16, collision_check=False, nms=False, max_grasps=None)
+    frame = RGBDFrame(rgb, d, K, np.eye(4))
+    label = RNGNetDetector(grasp_depth=0.02, **kw).detect(frame)  # w_ref / 3, the training labels' depth
+    np.testing.assert_allclose(label.depths, 0.02)
+    default = RNGNetDetector(**kw).detect(frame)
+    np.testing.assert_allclose(default.depths, 0.01)  # w_ref / 6
+    shallow = RNGNetDetector(grasp_depth=0.005, **kw).detect(frame)
+    np.testing.assert_allclose(shallow.depths, 0.005)
+    np.testing.assert_allclose(shallow.translations, label.translations, atol=1e-12)
+    np.testing.assert_allclose(default.translations, label.translations, atol=1e-12)
+    for bad in (0.0, -0.01, float("nan"), 0.2):
+        with pytest.raises(ValueError, match="grasp_depth"):
+            RNGNetDetector(grasp_depth=bad, **kw)
+
+
 def test_scaled_gripper_on_scaled_scene_finds_scaled_grasps(tmp_path):
     path = tmp_path / "m.pt"
     _tiny_checkpoint(path, seed=3)

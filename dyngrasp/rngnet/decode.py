@@ -47,13 +47,13 @@ def _rotations(theta: np.ndarray, gamma: np.ndarray, beta: np.ndarray) -> np.nda
 
 def decode(out: Mapping[str, torch.Tensor | np.ndarray], centres: torch.Tensor | np.ndarray,
            w_ref: torch.Tensor | float, gamma: torch.Tensor | np.ndarray, beta: torch.Tensor | np.ndarray,
-           gripper: GripperSpec, top_k: int = 10) -> GraspSet:
+           gripper: GripperSpec, top_k: int = 10, depth: float | None = None) -> GraspSet:
     """Top ``top_k`` anchor cells of each patch as grasps (camera frame).
 
     Per patch: theta from the arg-max bin and its offset, width = w * exp(log-width of that bin) clipped to
     the gripper, rotation R0(theta) Rz(gamma_j) Ry(beta_j), translation = centre + alpha * clip(offset, -1, 1)
-    with alpha = w / 3, depth alpha; score = the anchor cell's probability. ``out`` holds torch tensors or
-    NumPy arrays."""
+    with alpha = w / 3, depth ``depth`` (m; None: alpha, the training labels' depth); score = the anchor cell's
+    probability. ``out`` holds torch tensors or NumPy arrays."""
     c = _np(centres).astype(float).reshape(-1, 3)
     n = len(c)
     if n == 0:
@@ -78,7 +78,7 @@ def decode(out: Mapping[str, torch.Tensor | np.ndarray], centres: torch.Tensor |
     t = c[:, None, :] + (w_ref / 3.0)[:, None, None] * np.clip(off, -1.0, 1.0)
     keep = np.nonzero((np.abs(gam) < MAX_GAMMA).reshape(-1))[0]
     widths = np.minimum(np.repeat(width, kk), gripper.max_width)
-    depths = np.repeat(w_ref / 3.0, kk)
+    depths = np.repeat(w_ref / 3.0 if depth is None else np.full(n, float(depth)), kk)
     return GraspSet(t.reshape(-1, 3)[keep], R.reshape(-1, 3, 3)[keep], widths[keep], depths[keep],
                     score.reshape(-1)[keep], frame="camera", heights=gripper.height)
 

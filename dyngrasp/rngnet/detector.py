@@ -210,6 +210,11 @@ class RNGNetDetector:
     noise sigma in metres when it is known.
     backend: ``auto`` (ONNX Runtime when installed, the fastest fp32-accurate backend measured in
     BENCHMARKS.md, else channels-last) or one of :func:`make_forward`'s.
+    grasp_depth (m): how far the fingertips reach beyond the predicted grasp point, along the approach. The
+    network learns its translations from labels of depth w_ref / 3 (2 cm); a smaller depth keeps the predicted
+    point and holds the hand further back. None = w_ref / 6 (1 cm for the Panda), which scales with the
+    gripper: on the validation scenes the top grasps held in physics 92.5 % of the time at 1 cm against 80.0 %
+    at 2 cm and 88.8 % at 5 mm (``benchmarks/grasp_depth_physics.py``, BENCHMARKS.md).
     """
 
     name = "rngnet"
@@ -218,7 +223,7 @@ class RNGNetDetector:
                  num_centers: int = 48, patch_size: int | None = None, center_mode: str = "auto", top_k: int = 10,
                  collision_check: bool = True, nms: bool = True, threads: int | None = 2, seed: int = 0,
                  backend: str = "auto", max_grasps: int | None = 300, denoise: str | float = "auto",
-                 width_margin: float | None = None) -> None:
+                 width_margin: float | None = None, grasp_depth: float | None = None) -> None:
         if backend != "auto" and backend not in BACKENDS:
             raise ValueError(f"backend must be auto or one of {', '.join(BACKENDS)}, got {backend!r}")
         if center_mode not in CENTER_MODES:
@@ -230,6 +235,10 @@ class RNGNetDetector:
         if width_margin is not None and not (np.isfinite(width_margin) and width_margin >= 0):
             raise ValueError(f"width_margin must be >= 0 (m) or None, got {width_margin!r}")
         self.width_margin = gripper.w_ref / 6.0 if width_margin is None else float(width_margin)
+        if grasp_depth is not None and not (np.isfinite(grasp_depth) and 0 < grasp_depth <= gripper.finger_length):
+            raise ValueError(f"grasp_depth must be in (0, finger length {gripper.finger_length}] m or None, "
+                             f"got {grasp_depth!r}")
+        self.grasp_depth = gripper.w_ref / 6.0 if grasp_depth is None else float(grasp_depth)
         if num_centers < 1:
             raise ValueError(f"num_centers must be >= 1, got {num_centers}")
         if device != "cpu" and not torch.cuda.is_available():
@@ -345,7 +354,7 @@ class RNGNetDetector:
         out = {k: v.cpu() for k, v in out.items()}
         t2 = time.perf_counter()
         g = decode(out, c, w if self.normalise else self.trained_w_ref, self.gamma, self.beta, self.gripper,
-                   self.top_k)
+                   self.top_k, depth=self.grasp_depth)
         if self.width_margin > 0 and len(g):
             g = GraspSet(g.translations, g.rotations,
                          np.minimum(g.widths + 2.0 * self.width_margin, self.gripper.max_width), g.depths, g.scores,
