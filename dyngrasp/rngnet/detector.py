@@ -138,7 +138,7 @@ class CheckpointError(RuntimeError):
 
 
 #: the checkpoints shipped with the package, by name (see their JSON cards beside them)
-SHIPPED_CHECKPOINTS = {"panda": "rngnet_panda.pt"}
+SHIPPED_CHECKPOINTS = {"panda": "rngnet_panda.pt", "panda-fast": "rngnet_panda_fast.pt"}
 
 
 def default_checkpoint(name: str = "panda") -> Path:
