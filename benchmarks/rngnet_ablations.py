@@ -34,6 +34,8 @@ def main() -> int:
     p.add_argument("--seed", type=int, default=0, help="training seed (runs of seed k > 0 go to RUNS/<variant>-seedk)")
     p.add_argument("--num-centers", type=int, default=256, help="patch centres per image at evaluation")
     p.add_argument("--top-k", type=int, default=10, help="anchor cells decoded per patch at evaluation")
+    p.add_argument("--grasp-depth", type=float, default=None,
+                   help="fingertip depth at evaluation (m; default: the detector's, 0.01 since 2026-12-16 night)")
     p.add_argument("--out", default=None)
     a = p.parse_args()
     from dyngrasp.cli_rngnet import _sampler_for
@@ -50,7 +52,7 @@ def main() -> int:
                           reload_every=0, threads=a.threads, model=model, sampler=sampler)
         tr = train(cfg, resume=True, progress=False)
         det = RNGNetDetector(run / "model.pt", backend="bf16", num_centers=a.num_centers, top_k=a.top_k,
-                             threads=a.threads)
+                             threads=a.threads, grasp_depth=a.grasp_depth)
         res = eval_split(det, a.split, scenes=a.scenes, progress=False)
         row = {"variant": v, "seed": a.seed, "AP": res["AP"], "AP0.8": res["AP0.8"], "AP0.4": res["AP0.4"],
                "images": res["images"],
@@ -61,7 +63,8 @@ def main() -> int:
     if a.out:
         Path(a.out).parent.mkdir(parents=True, exist_ok=True)
         Path(a.out).write_text(json.dumps({"split": a.split, "scenes": a.scenes, "steps": a.steps, "data": a.data,
-                                           "num_centers": a.num_centers, "top_k": a.top_k, "rows": rows},
+                                           "num_centers": a.num_centers, "top_k": a.top_k,
+                                           "grasp_depth": det.grasp_depth, "rows": rows},
                                           indent=1))
     return 0
 
