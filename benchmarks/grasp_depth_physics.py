@@ -21,6 +21,10 @@ import sys
 from pathlib import Path
 
 
+def pct(x: float | None) -> str:
+    return "  -  " if x is None else f"{100 * x:5.1f}"
+
+
 def main() -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--depths", default="0.02,0.01,0.005")
@@ -71,10 +75,6 @@ def main() -> int:
                    "n_good": len(good), "n_bad": len(bad)}
             rows.append(row)
             trials += done
-
-            def pct(x):
-                return "  -  " if x is None else f"{100 * x:5.1f}"
-
             print(f"depth {depth:.4f} m: {k}/{n} held = {pct(row['success'])} % [{100 * lo:.1f}, {100 * hi:.1f}]; "
                   f"judged good {pct(row['judged_good'])} %; held if good {pct(row['success_if_good'])} % "
                   f"(n {len(good)}), if bad {pct(row['success_if_bad'])} % (n {len(bad)})", flush=True)
