@@ -1,17 +1,21 @@
 """Per-frame latency of RNGNetDetector on this CPU, split into patch extraction / network / decode + NMS.
 
     python benchmarks/rngnet_speed.py [--checkpoint out/run/model.pt] [--repeats 15] [--threads 2] [--out speed.json]
+        [--kernels on,off]
 
 Frame: view 0 of seen test scene 0 (640 x 360). For S in (32, 64) and every backend of
 ``dyngrasp.rngnet.detector.BACKENDS``: median over ``--repeats`` runs (after 2 warm-up runs) with 48
 centres, and the network's relative error against eager fp32 on the same patches. All rows are
 measured in one process, so compare them as ratios. ``--threads`` sets torch's (and ONNX Runtime's) threads;
-the NumPy stages are single-threaded.
+the NumPy stages are single-threaded. ``--kernels on,off`` measures the CPU stages both with the compiled loops of
+``dyngrasp.kernels`` and with their NumPy references, alternating run by run on the same detector (so a change
+of load hits both alike); the default is the installed setting only.
 """
 
 from __future__ import annotations
 
 import argparse
+import importlib.util
 import json
 import statistics
 import sys
@@ -26,8 +30,10 @@ def main() -> int:
     p.add_argument("--threads", type=int, default=2)
     p.add_argument("--sizes", default="32,64")
     p.add_argument("--backends", default=None, help="comma list (default: all)")
+    p.add_argument("--kernels", default=None, help="comma list of on / off (default: as installed)")
     p.add_argument("--out", default=None)
     a = p.parse_args()
+    from dyngrasp import kernels
     from dyngrasp.evaluation.ap import scene_frame
     from dyngrasp.rngnet.detector import BACKENDS, RNGNetDetector
     from envs.datasets import TestSet
@@ -44,12 +50,16 @@ def main() -> int:
                 rows.append({"S": size, "backend": b, "error": f"{type(e).__name__}: {e}"})
                 print(f"S={size} {b}: failed: {e}", file=sys.stderr)
                 continue
-            for _ in range(2):
-                det.detect(frame)
-            times = []
-            for _ in range(a.repeats):
-                det.detect(frame)
-                times.append(det.last_timing)
+            modes = a.kernels.split(",") if a.kernels else ["on" if kernels.ENABLED else "off"]
+            if "on" in modes and importlib.util.find_spec("numba") is None:
+                raise SystemExit("--kernels on needs numba: pip install 'dyngrasp[speed]'")
+            times: dict[str, list] = {m: [] for m in modes}
+            for r in range(2 + a.repeats):  # 2 warm-up rounds
+                for m in modes:
+                    kernels.ENABLED = m == "on"
+                    det.detect(frame)
+                    if r >= 2:
+                        times[m].append(det.last_timing)
             # network error vs eager on identical patches
             from dyngrasp.rngnet.patches import gather_patches
 
@@ -60,13 +70,16 @@ def main() -> int:
             if ref is None:
                 ref = out
             err = max(float((out[k] - ref[k]).abs().max() / (ref[k].abs().max() + 1e-6)) for k in out)
-            med = {k: statistics.median(t[k] for t in times) * 1000 for k in times[0]}
-            row = {"S": size, "backend": b, "patches_ms": med["patches_s"], "network_ms": med["network_s"],
-                   "decode_nms_ms": med["decode_s"], "total_ms": sum(med.values()), "rel_err_vs_eager": err}
-            rows.append(row)
-            print(f"S={size:<3} {b:<17} patches {row['patches_ms']:6.1f}  network {row['network_ms']:7.1f}  "
-                  f"decode+nms {row['decode_nms_ms']:6.1f}  total {row['total_ms']:7.1f} ms  "
-                  f"rel.err {err:.1e}", flush=True)
+            for m in modes:
+                med = {k: statistics.median(t[k] for t in times[m]) * 1000 for k in times[m][0]}
+                total = statistics.median(sum(t.values()) for t in times[m]) * 1000
+                row = {"S": size, "backend": b, "kernels": m, "patches_ms": med["patches_s"],
+                       "network_ms": med["network_s"], "decode_nms_ms": med["decode_s"], "total_ms": total,
+                       "rel_err_vs_eager": err}
+                rows.append(row)
+                print(f"S={size:<3} {b:<17} kernels {m:<3}  patches {row['patches_ms']:6.1f}  network "
+                      f"{row['network_ms']:7.1f}  decode+nms {row['decode_nms_ms']:6.1f}  total {total:7.1f} ms  "
+                      f"rel.err {err:.1e}", flush=True)
     if a.out:
         with open(a.out, "w") as f:
             json.dump({"threads": a.threads, "repeats": a.repeats, "rows": rows}, f, indent=1)

@@ -18,6 +18,8 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from . import kernels
+
 __all__ = ["GraspSet", "rngnet_rotation", "rngnet_angles", "grasp_nms", "DEFAULT_HEIGHT"]
 
 DEFAULT_HEIGHT = 0.02
@@ -100,9 +102,14 @@ class GraspSet:
         return len(self.translations)
 
     def __getitem__(self, idx) -> GraspSet:
-        idx = np.atleast_1d(np.arange(len(self))[idx]) if not isinstance(idx, np.ndarray) else idx
-        return GraspSet(self.translations[idx], self.rotations[idx], self.widths[idx], self.depths[idx],
-                        self.scores[idx], self.object_ids[idx], self.frame, self.heights[idx])
+        if not (isinstance(idx, np.ndarray) and idx.ndim):
+            idx = np.atleast_1d(np.arange(len(self))[idx])
+        # a subset of checked grasps needs no new checks (the rotation test is most of a construction's cost)
+        sub = object.__new__(GraspSet)
+        for name in ("translations", "rotations", "widths", "depths", "scores", "object_ids", "heights"):
+            setattr(sub, name, getattr(self, name)[idx])
+        sub.frame = self.frame
+        return sub
 
     @staticmethod
     def concatenate(sets: list[GraspSet], frame: str | None = None) -> GraspSet:
@@ -194,6 +201,8 @@ def grasp_nms(t: np.ndarray, R: np.ndarray, scores: np.ndarray, translation_thre
     order = np.argsort(-np.asarray(scores, dtype=float), kind="stable")
     if n == 0:
         return np.zeros(0, dtype=np.int64)
+    if kernels.ENABLED:
+        return kernels.nms_kernel(t, R, order, translation_thresh, rotation_thresh, symmetric)
     t, Rf = t[order], np.asarray(R, dtype=float).reshape(n, 9)[order]
     cos_thr = np.cos(rotation_thresh)
     flip = np.diag([1.0, -1.0, -1.0])  # 180 degrees about the approach axis

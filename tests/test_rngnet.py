@@ -468,9 +468,13 @@ def test_box_free_matches_box_test():
     assert not box_free(np.zeros((0, 3)), t, R, w, 0.02, PANDA).any()
 
 
-def test_fast_cloud_plane_and_fps_match_their_references():
+def test_fast_cloud_plane_and_fps_match_their_references(monkeypatch):
     """scene_cloud == voxel_down(strided_points) bit for bit (dropped pixels, mask), _rank == np.unique's inverse,
-    _dominant_plane == heuristic.dominant_plane (same draws), fps == the one-at-a-time reference."""
+    _dominant_plane == heuristic.dominant_plane (same draws), fps == the one-at-a-time reference: the NumPy paths
+    (the compiled ones are held to these in test_kernels.py)."""
+    from dyngrasp import kernels
+
+    monkeypatch.setattr(kernels, "ENABLED", False)
     from dyngrasp.detection.heuristic import dominant_plane
     from dyngrasp.rngnet.patches import _dominant_plane, _rank, fps, scene_cloud, strided_points, voxel_down
 

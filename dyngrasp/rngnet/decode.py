@@ -12,6 +12,7 @@ import numpy as np
 import torch
 from scipy.spatial import cKDTree
 
+from .. import kernels
 from ..grasps import GraspSet
 from ..grippers import GripperSpec
 from .anchors import THETA_BINS
@@ -113,6 +114,8 @@ def box_free(points: np.ndarray, t: np.ndarray, R: np.ndarray, w: np.ndarray, de
              margin: float = 0.0, min_inner: int = 2) -> np.ndarray:
     """``~col & (inner > min_inner)`` of :func:`dyngrasp.detection.heuristic.box_test` with ``dtype=np.float32``
     (see :func:`collision_free`) for grasps (t (N, 3), R (N, 3, 3), w (N,)) against ``points`` (M, 3)."""
+    if kernels.ENABLED:
+        return kernels.box_free_kernel(points, t, R, w, depth, gripper, margin, min_inner)
     n = len(t)
     free = np.zeros(n, dtype=bool)
     pts = np.asarray(points, dtype=float).reshape(-1, 3)

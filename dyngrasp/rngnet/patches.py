@@ -14,6 +14,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
+from .. import kernels
 from ..detection.heuristic import refine_plane
 
 __all__ = ["PATCH_SIDE_RATIO", "xyz_map", "source_map", "lift_pixels", "extract_patches", "gather_patches",
@@ -232,7 +233,10 @@ def scene_cloud(depth: np.ndarray, K: np.ndarray, voxel: float, mask: np.ndarray
     """The voxel-filtered cloud (M, 3) of the pixels with depth (inside ``mask``): every pixel is lifted (a
     stride of 2 lost 1-2 AP through the collision check's point counts) and voxel cells keep their centroid.
     ``voxel_down(strided_points(depth, K, 1, mask), voxel)`` (the same values), without the (N, 3) point array:
-    the coordinates are lifted straight into rows, x and y from per-column / per-row factors."""
+    the coordinates are lifted straight into rows, x and y from per-column / per-row factors. With Numba, the
+    compiled :func:`dyngrasp.kernels.voxel_cloud` (the same cells and order)."""
+    if kernels.ENABLED:
+        return kernels.voxel_cloud(depth, K, voxel, mask)
     d = np.asarray(depth)
     h, w = d.shape
     ok = d > 0
@@ -333,6 +337,8 @@ def fps(points: np.ndarray, n: int, rng: np.random.Generator) -> np.ndarray:
         return np.arange(m)
     out = np.empty(n, dtype=np.int64)
     out[0] = int(rng.integers(m))
+    if kernels.ENABLED:
+        return kernels.fps_indices(points, n, int(out[0]))
     px, py, pz = np.ascontiguousarray(np.asarray(points, dtype=float).T)  # rows: fast, and the same sums
     d, e, f = np.empty(m), np.empty(m), np.empty(m)
 
@@ -368,12 +374,15 @@ def _dominant_plane(pts: np.ndarray, rng: np.random.Generator, thresh: float = 0
     nn = np.array([np.linalg.norm(v) for v in normals])
     good = nn >= 1e-9
     normals[good] /= nn[good, None]
-    dist = np.empty((iters, len(pts)))
-    for i in range(iters):  # the same matrix-vector products (a (N, 3) x (3, K) product may round differently)
-        np.matmul(pts, normals[i], out=dist[i])
-        dist[i] -= normals[i] @ pa[i]
-    np.abs(dist, out=dist)
-    counts = np.count_nonzero(dist < thresh, axis=1)
+    if kernels.ENABLED:
+        counts = kernels.plane_counts(pts, normals, np.einsum("ij,ij->i", normals, pa), thresh)
+    else:
+        dist = np.empty((iters, len(pts)))
+        for i in range(iters):  # the same matrix-vector products (a (N, 3) x (3, K) product may round differently)
+            np.matmul(pts, normals[i], out=dist[i])
+            dist[i] -= normals[i] @ pa[i]
+        np.abs(dist, out=dist)
+        counts = np.count_nonzero(dist < thresh, axis=1)
     counts[~good] = -1
     ib = int(np.argmax(counts))  # the first best, as the strict '>' of the sequential search
     best_n = int(counts[ib])
