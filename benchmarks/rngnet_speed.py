@@ -8,8 +8,8 @@ Frame: view 0 of seen test scene 0 (640 x 360). For S in (32, 64) and every back
 centres, and the network's relative error against eager fp32 on the same patches. All rows are
 measured in one process, so compare them as ratios. ``--threads`` sets torch's (and ONNX Runtime's) threads;
 the NumPy stages are single-threaded. ``--kernels on,off`` measures the CPU stages both with the compiled loops of
-``dyngrasp.kernels`` and with their NumPy references, alternating run by run on the same detector (so a change
-of load hits both alike); the default is the installed setting only.
+``dyngrasp.kernels`` and with their NumPy references on the same detector, in alternating blocks (so a change of
+load hits both alike); the default is the installed setting only.
 """
 
 from __future__ import annotations
@@ -54,9 +54,12 @@ def main() -> int:
             if "on" in modes and importlib.util.find_spec("numba") is None:
                 raise SystemExit("--kernels on needs numba: pip install 'dyngrasp[speed]'")
             times: dict[str, list] = {m: [] for m in modes}
-            for r in range(2 + a.repeats):  # 2 warm-up rounds
-                for m in modes:
-                    kernels.ENABLED = m == "on"
+            # blocks on, off, on, off, ... of repeats / 2 runs after 2 warm-ups each: a NumPy-path frame slows the
+            # torch network of the frame after it (2x at S = 32, measured), so runs of one mode are not interleaved
+            half = max(a.repeats // 2, 1)
+            for m in modes * 2:
+                kernels.ENABLED = m == "on"
+                for r in range(2 + half):
                     det.detect(frame)
                     if r >= 2:
                         times[m].append(det.last_timing)

@@ -163,6 +163,9 @@ def build_parser() -> argparse.ArgumentParser:
                          "torchscript-bf16 | onnx | onnx-int8")
     ap.add_argument("--depth-noise", type=float, default=0.0, help="Gaussian depth noise sigma (m) added to the "
                     "test images (robustness)")
+    ap.add_argument("--sensor", default="ideal", choices=["ideal", "stereo"],
+                    help="the depth the detector sees: ideal (the render, default) or stereo (an active-stereo "
+                         "camera: occlusion shadows, invalid edges, range-dependent noise; dyngrasp.sensor_model)")
     ap.add_argument("--hand-filter", action="store_true",
                     help="drop the detector's grasps whose Panda hand hits the observed scene (HandFilter)")
     ap.add_argument("--protocol", default="panda-hull", choices=["panda-hull", "panda", "graspnet"],
@@ -266,7 +269,7 @@ def _eval_ap(args: argparse.Namespace) -> int:
 
             det = HandFilter(det)
         res = eval_split(det, args.split, scenes=args.scenes, progress=not args.no_progress,
-                         depth_noise=args.depth_noise, protocol=args.protocol)
+                         depth_noise=args.depth_noise, protocol=args.protocol, sensor=args.sensor)
     res["detector"] = args.detector + ("+hand" if args.hand_filter else "")
     if args.split == "all":
         res["per_split"] = []

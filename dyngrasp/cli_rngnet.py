@@ -62,6 +62,8 @@ def add_parsers(sub: Any, positive_int: Any) -> None:
     t.add_argument("--resume", action="store_true", help="continue from OUT/last.pt")
     t.add_argument("--init", default=None, metavar="MODEL_PT",
                    help="fine-tune: start from this model.pt's weights and learned anchors (no anchor shifting)")
+    t.add_argument("--stereo", type=float, default=0.0, metavar="P",
+                   help="chance that a training image passes through the active-stereo camera model (default 0)")
     t.add_argument("--quality-targets", action="store_true",
                    help="anchor cells learn their label's quality 0.2/mu (quality focal loss) instead of 0/1")
     t.add_argument("--no-progress", action="store_true")
@@ -132,6 +134,9 @@ def train_cmd(args: argparse.Namespace) -> int:
         raise UserError(f"--data {args.data}: no such folder")
     sampler, model = _sampler_for(args.ablation, args.patch_size)
     model = dataclasses.replace(model, width=args.width)
+    if not 0.0 <= args.stereo <= 1.0:
+        raise UserError(f"--stereo is a probability in [0, 1], got {args.stereo}")
+    sampler = dataclasses.replace(sampler, stereo=args.stereo)
     cfg = TrainConfig(args.data, args.out, steps=args.steps, images=args.images, per_image=args.per_image,
                       lr=args.lr, seed=args.seed, bf16=args.bf16, max_minutes=args.max_minutes, model=model,
                       sampler=sampler, threads=args.threads, init=args.init,

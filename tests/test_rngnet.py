@@ -218,6 +218,19 @@ def test_int8_backend_is_built_once_and_tracks_fp32(tmp_path, monkeypatch):
     assert g.frame == "camera" and np.isfinite(g.scores).all()
 
 
+def test_auto_backend_is_int8_only_where_it_was_measured_accurate(tmp_path, monkeypatch):
+    """backend='auto': int8 ONNX for panda-fast at its trained S (32), fp32 ONNX at another S and for the
+    half-width checkpoint or a user's."""
+    pytest.importorskip("onnxruntime")
+    monkeypatch.setenv("DYNGRASP_CACHE", str(tmp_path / "cache"))
+    assert RNGNetDetector("panda-fast").backend == "onnx-int8"
+    assert RNGNetDetector("panda-fast", patch_size=64).backend == "onnx"
+    assert RNGNetDetector("panda").backend == "onnx"
+    path = tmp_path / "m.pt"
+    _tiny_checkpoint(path)
+    assert RNGNetDetector(path).backend == "onnx"
+
+
 def test_width_margin_opens_each_jaw_beyond_the_predicted_width(tmp_path):
     """The opening is the predicted width + 2 x width_margin, clipped to the gripper's; the default margin is
     w_ref / 6 (1 cm for the Panda); a negative margin is refused."""

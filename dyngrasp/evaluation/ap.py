@@ -60,6 +60,7 @@ from ..grasps import GraspSet
 from ..grippers import GRASPNET_EVAL
 from ..panda_hand import panda_box_test
 from ..panda_hulls import SceneSolid, hull_collision, hull_pad, hull_penetration
+from ..sensor_model import SENSORS, stereo_depth
 
 __all__ = [
     "MU_LIST", "TOP_K", "eval_image", "grasp_scores", "eval_scene", "eval_split", "precision_at_k", "gripper_box_test",
@@ -472,13 +473,26 @@ def noisy_frame(frame: RGBDFrame, sigma: float, seed: int) -> RGBDFrame:
     return RGBDFrame(frame.rgb, np.maximum(d, 0.0).astype(np.float32), frame.K, frame.T_world_cam, frame.stamp)
 
 
+def sensor_frame(frame: RGBDFrame, sensor: str, seed: int) -> RGBDFrame:
+    """``frame`` as ``sensor`` sees it: ``ideal`` (unchanged) or ``stereo`` (the active-stereo camera model of
+    :mod:`dyngrasp.sensor_model`, seeded)."""
+    if sensor == "ideal":
+        return frame
+    if sensor != "stereo":
+        raise ValueError(f"sensor must be one of {', '.join(SENSORS)}, got {sensor!r}")
+    d = stereo_depth(frame.depth, frame.K, np.random.default_rng([seed, 7]))
+    return RGBDFrame(frame.rgb, d, frame.K, frame.T_world_cam, frame.stamp)
+
+
 def eval_scene(detector: Any, scene: dict[str, Any], views: Sequence[int] | None = None,
-               protocol: str | Protocol = DEFAULT_PROTOCOL, depth_noise: float = 0.0) -> tuple[np.ndarray, float]:
+               protocol: str | Protocol = DEFAULT_PROTOCOL, depth_noise: float = 0.0,
+               sensor: str = "ideal") -> tuple[np.ndarray, float]:
     """Accuracy arrays (V, 50, 6) of ``detector`` on the views of one scene and the seconds spent in ``detect``.
 
     A detector with ``set_scene`` (the oracle) is given the scene's ground-truth object poses
     ``{object index: (catalogue name, T_world_obj 4x4)}`` before each view. depth_noise: sigma (m) of
-    Gaussian noise added to the depth the detector sees (seeded by scene seed and view)."""
+    Gaussian noise added to the depth the detector sees (seeded by scene seed and view). sensor: ``ideal`` or
+    ``stereo`` (:func:`sensor_frame`, applied before the noise)."""
     views = range(len(scene["T_world_cam"])) if views is None else views
     out, t_det = [], 0.0
     for v in views:
@@ -486,7 +500,8 @@ def eval_scene(detector: Any, scene: dict[str, Any], views: Sequence[int] | None
             detector.set_scene({i: (str(n), np.asarray(T)) for i, (n, T) in
                                 enumerate(zip(scene["object_catalogue"], scene["T_world_obj"]))})
         t0 = time.perf_counter()
-        grasps = detector.detect(noisy_frame(scene_frame(scene, v), depth_noise, int(scene["seed"]) * 16 + v))
+        seed = int(scene["seed"]) * 16 + v
+        grasps = detector.detect(noisy_frame(sensor_frame(scene_frame(scene, v), sensor, seed), depth_noise, seed))
         t_det += time.perf_counter() - t0
         if grasps.frame != "camera":
             raise ValueError(f"{type(detector).__name__}.detect returned frame={grasps.frame!r}; expected 'camera'")
@@ -523,7 +538,7 @@ def make_detector(name: str, seed: int = 0, options: dict[str, Any] | None = Non
 
 def eval_split(detector: Any, split: str, scenes: int = 30, *, views: int = 4, root: str | None = None,
                width: int = 640, height: int = 360, protocol: str | Protocol = DEFAULT_PROTOCOL, progress: bool = True,
-               depth_noise: float = 0.0) -> dict[str, Any]:
+               depth_noise: float = 0.0, sensor: str = "ideal") -> dict[str, Any]:
     """GraspNet-style AP of ``detector`` (an object with ``detect`` or a name, see :func:`make_detector`)
     on the first ``scenes`` test scenes of ``split`` (``seen``/``similar``/``novel``, or ``all`` = the
     three together). Scenes are built and cached on demand (:class:`envs.datasets.TestSet`).
@@ -549,7 +564,7 @@ def eval_split(detector: Any, split: str, scenes: int = 30, *, views: int = 4, r
                dynamic_ncols=True)
     for s, i in bar:
         scene = sets[s][i]
-        acc, td = eval_scene(det, scene, protocol=protocol, depth_noise=depth_noise)
+        acc, td = eval_scene(det, scene, protocol=protocol, depth_noise=depth_noise, sensor=sensor)
         t_det += td
         accs.append(acc)
         summ = summarize_accuracy(acc)
@@ -561,5 +576,5 @@ def eval_split(detector: Any, split: str, scenes: int = 30, *, views: int = 4, r
     return {"detector": name, "split": split, "scenes": len(jobs), "images": int(len(allacc)),
             "AP": summ["AP"], "AP0.8": summ["AP0.8"], "AP0.4": summ["AP0.4"], "AP_mu": summ["AP_mu"],
             "views": views, "resolution": [width, height], "protocol": protocol.name, "depth_noise": depth_noise,
-            "testset": {s: sets[s].fingerprint for s in splits}, "per_scene": per_scene,
+            "sensor": sensor, "testset": {s: sets[s].fingerprint for s in splits}, "per_scene": per_scene,
             "wall_time_s": time.perf_counter() - t0, "detect_time_s": t_det}

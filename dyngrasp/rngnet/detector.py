@@ -33,7 +33,7 @@ from .patches import (
 from .train import CHECKPOINT_FORMAT
 
 __all__ = ["RNGNetDetector", "default_checkpoint", "load_checkpoint", "CheckpointError", "make_forward", "BACKENDS",
-           "export_onnx", "ort_session", "SHIPPED_CHECKPOINTS"]
+           "export_onnx", "ort_session", "SHIPPED_CHECKPOINTS", "INT8_BY_DEFAULT"]
 
 CENTER_MODES = ("auto", "uniform", "fps")
 BACKENDS = ("eager", "channels-last", "bf16", "torchscript", "torchscript-bf16", "onnx", "onnx-int8")
@@ -139,6 +139,10 @@ class CheckpointError(RuntimeError):
 
 #: the checkpoints shipped with the package, by name (see their JSON cards beside them)
 SHIPPED_CHECKPOINTS = {"panda": "rngnet_panda.pt", "panda-fast": "rngnet_panda_fast.pt"}
+#: shipped checkpoints whose ``backend="auto"`` is int8 ONNX at their trained patch size: measured as accurate as
+#: fp32 (panda-fast: -0.22 / -0.25 / -0.12 AP on the seen / similar / novel test splits, BENCHMARKS.md) and the
+#: fastest. The half-width ``panda`` lost up to 1.4 AP in int8, so it stays fp32.
+INT8_BY_DEFAULT = ("panda-fast",)
 
 
 def default_checkpoint(name: str = "panda") -> Path:
@@ -208,8 +212,9 @@ class RNGNetDetector:
     and when it exceeds 1 mm filter the depth edge-preservingly before anything else and widen the plane-fit
     and foreground tolerances to the noise left; a clean frame is not touched), ``off``, or the
     noise sigma in metres when it is known.
-    backend: ``auto`` (ONNX Runtime when installed, the fastest fp32-accurate backend measured in
-    BENCHMARKS.md, else channels-last) or one of :func:`make_forward`'s.
+    backend: ``auto`` (ONNX Runtime when installed, the fastest accurate backend measured in BENCHMARKS.md: int8
+    for the checkpoints in :data:`INT8_BY_DEFAULT` at their trained patch size, fp32 otherwise; else
+    channels-last) or one of :func:`make_forward`'s.
     grasp_depth (m): how far the fingertips reach beyond the predicted grasp point, along the approach. The
     network learns its translations from labels of depth w_ref / 3 (2 cm); a smaller depth keeps the predicted
     point and holds the hand further back. None = w_ref / 6 (1 cm for the Panda), which scales with the
@@ -264,7 +269,10 @@ class RNGNetDetector:
         if backend == "auto":
             import importlib.util
 
-            backend = "onnx" if importlib.util.find_spec("onnxruntime") is not None else "channels-last"
+            backend = "channels-last"
+            if importlib.util.find_spec("onnxruntime") is not None:
+                int8 = checkpoint in INT8_BY_DEFAULT and self.patch_size == trained
+                backend = "onnx-int8" if int8 else "onnx"
         self.max_grasps, self.backend = max_grasps, backend
         self.checkpoint_info = {k: ck.get(k) for k in ("step", "elapsed_s")}
         self._forward = self._make_forward(backend)

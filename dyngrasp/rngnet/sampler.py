@@ -1,6 +1,7 @@
 """Training batches of RNGNet: NGS patches cut on the fly from stored images, with their labels.
 
-Augmentations (each switchable for the ablations): depth noise and pixel dropout on the image,
+Augmentations (each switchable for the ablations): optionally the active-stereo camera model on the whole
+image (``stereo``, off by default), depth noise and pixel dropout on the image,
 patch-scale randomisation (the patch is cut and normalised with w = w_ref * 2^U(-1, 1), i.e. in
 [w_ref/2, 2 w_ref], and its labels are normalised by the same w), a random shift of the patch centre
 along its viewing ray (+-w/6), and in-plane rotation (the patch is cut from a camera rolled about its
@@ -17,6 +18,7 @@ from scipy.spatial import cKDTree
 
 from ..grasps import rngnet_angles
 from ..grippers import PANDA, GripperSpec
+from ..sensor_model import stereo_depth
 from .patches import extract_patches, lift_pixels, source_map
 from .targets import PatchLabels, label_quality
 
@@ -30,7 +32,9 @@ class SamplerConfig:
     fixed_side_px: patch side when ``adaptive`` is False. normalise: divide XYZ and labels by the
     patch's w (NGS) or by the fixed w_ref (the no-scale-normalisation ablation). centre: re-centre XYZ on the
     patch centre; False keeps camera-frame XYZ in metres, the paper's "without Patch Normalization" (needs
-    ``normalise=False``: labels are then in units of the fixed w_ref)."""
+    ``normalise=False``: labels are then in units of the fixed w_ref). stereo: chance that an image is seen
+    through the active-stereo camera model (:func:`dyngrasp.sensor_model.stereo_depth`: occlusion shadows, invalid
+    depth edges, range-dependent noise) before its patches are cut; 0 = never (the default)."""
 
     patch_size: int = 32
     max_labels: int = 48
@@ -44,8 +48,11 @@ class SamplerConfig:
     fixed_side_px: float = 110.0
     normalise: bool = True
     centre: bool = True
+    stereo: float = 0.0
 
     def __post_init__(self) -> None:
+        if not 0.0 <= self.stereo <= 1.0:
+            raise ValueError(f"SamplerConfig.stereo is a probability in [0, 1], got {self.stereo}")
         if not self.centre and self.normalise:
             raise ValueError("SamplerConfig(centre=False) keeps XYZ in metres, so it needs normalise=False")
 
@@ -87,6 +94,8 @@ class PatchSampler:
         cfg, rng, g = self.cfg, self.rng, self.gripper
         K = self.d["K"][i].astype(float)
         depth = self.d["depth"][i].astype(np.float32)
+        if cfg.stereo > 0 and rng.random() < cfg.stereo:
+            depth = stereo_depth(depth, K, rng)
         src = source_map(self.d["rgb"][i], depth, K)
         c = lift_pixels(depth, K, self._centres(i, n))
         w = g.w_ref * (2.0 ** rng.uniform(-1, 1, n) if cfg.scale_aug else np.ones(n))
