@@ -480,7 +480,7 @@ def sensor_frame(frame: RGBDFrame, sensor: str, seed: int) -> RGBDFrame:
         return frame
     if sensor != "stereo":
         raise ValueError(f"sensor must be one of {', '.join(SENSORS)}, got {sensor!r}")
-    d = stereo_depth(frame.depth, frame.K, np.random.default_rng([seed, 7]))
+    d = stereo_depth(frame.depth, frame.K, np.random.default_rng([seed, 7]), rgb=frame.rgb)
     return RGBDFrame(frame.rgb, d, frame.K, frame.T_world_cam, frame.stamp)
 
 

@@ -95,7 +95,7 @@ class PatchSampler:
         K = self.d["K"][i].astype(float)
         depth = self.d["depth"][i].astype(np.float32)
         if cfg.stereo > 0 and rng.random() < cfg.stereo:
-            depth = stereo_depth(depth, K, rng)
+            depth = stereo_depth(depth, K, rng, rgb=self.d["rgb"][i])
         src = source_map(self.d["rgb"][i], depth, K)
         c = lift_pixels(depth, K, self._centres(i, n))
         w = g.w_ref * (2.0 ** rng.uniform(-1, 1, n) if cfg.scale_aug else np.ones(n))
