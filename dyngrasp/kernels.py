@@ -5,7 +5,7 @@ Each kernel gives the answer of a NumPy function elsewhere in the package (named
 equal to it by ``tests/test_kernels.py``); the NumPy function stays the reference and is what runs when Numba
 is not installed (``pip install dyngrasp[speed]`` brings it). Units: metres; points in the camera frame.
 
-``ENABLED`` is True when Numba imports and ``DYNGRASP_KERNELS`` is not ``0``; set that variable to 0 to run the
+``ENABLED`` is True when Numba is installed and ``DYNGRASP_KERNELS`` is not ``0``; set that variable to 0 to run the
 NumPy reference paths (for comparison or debugging). The first call of each kernel compiles it (a few seconds),
 cached on disk next to this file after that.
 """
@@ -24,6 +24,7 @@ ENABLED = importlib.util.find_spec("numba") is not None and os.environ.get("DYNG
 __all__ = ["ENABLED", "voxel_cloud", "fps_indices", "plane_counts", "box_free_kernel", "nms_kernel"]
 
 _COMPILED = False
+_LOCK = threading.Lock()
 _LOOPS = ("_insert", "_cell_coords", "_voxel_slots", "_fps", "_plane_counts", "_box_free", "_nms")
 
 
@@ -33,18 +34,21 @@ def _ready() -> None:
     global _COMPILED
     if _COMPILED:
         return
-    from numba import njit
+    with _LOCK:
+        if _COMPILED:
+            return
+        from numba import njit
 
-    g = globals()
-    for name in _LOOPS:  # all replaced before any runs: a loop that calls another resolves it when it compiles
-        g[name] = njit(cache=True, nogil=True)(g[name])
-    _COMPILED = True
+        g = globals()
+        for name in _LOOPS:  # all replaced before any runs: a loop that calls another resolves it when it compiles
+            g[name] = njit(cache=True, nogil=True)(g[name])
+        _COMPILED = True
 
 
 # ---------------------------------------------------------------------------------------------- voxel cloud
 def _cell_coords(depth, cf, rf, voxel, kx, ky, kz):
-    """Per pixel: the voxel coordinates floor(p / voxel) of its lifted point (every pixel; a branch-free loop
-    the compiler vectorises)."""
+    """Per pixel: the voxel coordinates floor(p / voxel) of its lifted point (every pixel, valid or not: a
+    branch-free loop)."""
     h, w = depth.shape
     for v in range(h):
         for u in range(w):
@@ -150,7 +154,8 @@ def voxel_cloud(depth: np.ndarray, K: np.ndarray, voxel: float, mask: np.ndarray
     in each occupied ``voxel`` (m) cell, in the order of the cells' flat keys (the same cells and order; the
     sums may differ in the last bit, as they are added in another order)."""
     _ready()
-    d = np.ascontiguousarray(depth)
+    d = np.asarray(depth)
+    d = np.ascontiguousarray(d if d.dtype in (np.float32, np.float64) else d.astype(np.float32))
     use = mask is not None
     mk = np.ascontiguousarray(mask, dtype=np.bool_) if use else np.zeros((1, 1), np.bool_)
     h, w = d.shape

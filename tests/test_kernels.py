@@ -62,6 +62,8 @@ def test_voxel_cloud_matches_scene_cloud(reference):
     one[2, 3] = 0.5
     expected = [[(3 - 320) / 386 * 0.5, (2 - 180) / 386 * 0.5, 0.5]]
     np.testing.assert_allclose(kernels.voxel_cloud(one, K, 0.005), expected)
+    half = d.astype(np.float16)  # the training shards store depth as float16
+    np.testing.assert_allclose(kernels.voxel_cloud(half, K, 0.005), reference(scene_cloud, half, K, 0.005), atol=1e-12)
     # another image size gets its own buffers
     assert kernels.voxel_cloud(d[:100, :200], K, 0.005).shape == reference(scene_cloud, d[:100, :200], K, 0.005).shape
 
