@@ -152,7 +152,7 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--out", help="write the result (JSON) here")
     ap.add_argument("--no-progress", action="store_true", help="no progress bar")
     ap.add_argument("--checkpoint", default=None,
-                    help="rngnet: model.pt or a shipped name, panda (default) or panda-fast")
+                    help="rngnet: model.pt or a shipped name, panda (default), panda-fast or panda-fast-64")
     ap.add_argument("--patch-size", type=_positive_int, default=None, help="rngnet: S (default: the checkpoint's)")
     ap.add_argument("--num-centers", type=_positive_int, default=None, help="rngnet: patches per frame (default 48)")
     ap.add_argument("--top-k", type=_positive_int, default=None, help="rngnet: anchor cells per patch (default 10)")

@@ -74,7 +74,8 @@ def add_parsers(sub: Any, positive_int: Any) -> None:
         x.add_argument(f"--{k}", type=float, required=True, help="intrinsics (pixels)")
     x.add_argument("--depth-scale", type=float, default=0.001, help="metres per depth unit (default 0.001: mm)")
     x.add_argument("--gripper-width", type=float, default=0.08, help="max opening (m); sets w_ref = 0.75 x width")
-    x.add_argument("--checkpoint", default=None, help="model.pt or a shipped name: panda (default), panda-fast")
+    x.add_argument("--checkpoint", default=None,
+                   help="model.pt or a shipped name: panda (default), panda-fast, panda-fast-64")
     x.add_argument("--num-centers", type=positive_int, default=48)
     x.add_argument("--top", type=positive_int, default=10, help="grasps drawn on the overlay")
     x.add_argument("--out", required=True, help="grasps JSON path; the overlay goes beside it as .png")

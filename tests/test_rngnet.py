@@ -225,6 +225,8 @@ def test_auto_backend_is_int8_only_where_it_was_measured_accurate(tmp_path, monk
     monkeypatch.setenv("DYNGRASP_CACHE", str(tmp_path / "cache"))
     assert RNGNetDetector("panda-fast").backend == "onnx-int8"
     assert RNGNetDetector("panda-fast", patch_size=64).backend == "onnx"
+    fast64 = RNGNetDetector("panda-fast-64")
+    assert fast64.patch_size == 64 and fast64.backend == "onnx-int8"
     assert RNGNetDetector("panda").backend == "onnx"
     path = tmp_path / "m.pt"
     _tiny_checkpoint(path)

@@ -365,7 +365,8 @@ def _dominant_plane(pts: np.ndarray, rng: np.random.Generator, thresh: float = 0
                     iters: int = 80) -> tuple[np.ndarray, float] | None:
     """:func:`dyngrasp.detection.heuristic.dominant_plane` (the same random draws, arithmetic, hypotheses and
     plane) with the Python loop cut to one matrix-vector product per hypothesis: the normals are formed together
-    and the inliers of all hypotheses counted together."""
+    and the inliers of all hypotheses counted together. With Numba the counts come from
+    :func:`dyngrasp.kernels.plane_counts` (the same up to a rounding at the threshold)."""
     if len(pts) < 50:
         return None
     tri = rng.integers(0, len(pts), (iters, 3))
