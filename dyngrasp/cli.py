@@ -165,7 +165,8 @@ def build_parser() -> argparse.ArgumentParser:
                     "test images (robustness)")
     ap.add_argument("--sensor", default="ideal", choices=["ideal", "stereo"],
                     help="the depth the detector sees: ideal (the render, default) or stereo (an active-stereo "
-                         "camera: occlusion shadows, invalid edges, range-dependent noise; dyngrasp.sensor_model)")
+                         "camera: occlusion shadows, invalid edges, range-dependent noise, dark-surface dropout; "
+                         "dyngrasp.sensor_model)")
     ap.add_argument("--hand-filter", action="store_true",
                     help="drop the detector's grasps whose Panda hand hits the observed scene (HandFilter)")
     ap.add_argument("--protocol", default="panda-hull", choices=["panda-hull", "panda", "graspnet"],

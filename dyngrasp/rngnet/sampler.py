@@ -34,7 +34,7 @@ class SamplerConfig:
     patch centre; False keeps camera-frame XYZ in metres, the paper's "without Patch Normalization" (needs
     ``normalise=False``: labels are then in units of the fixed w_ref). stereo: chance that an image is seen
     through the active-stereo camera model (:func:`dyngrasp.sensor_model.stereo_depth`: occlusion shadows, invalid
-    depth edges, range-dependent noise) before its patches are cut; 0 = never (the default)."""
+    depth edges, range-dependent noise, dark-surface dropout) before its patches are cut; 0 = never (the default)."""
 
     patch_size: int = 32
     max_labels: int = 48
