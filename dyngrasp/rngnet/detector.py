@@ -142,7 +142,8 @@ SHIPPED_CHECKPOINTS = {"panda": "rngnet_panda.pt", "panda-fast": "rngnet_panda_f
                        "panda-fast-64": "rngnet_panda_fast64.pt"}
 #: shipped checkpoints whose ``backend="auto"`` is int8 ONNX at their trained patch size: the fastest backend, and
 #: within 1 AP of fp32 on every test split (BENCHMARKS.md; seen / similar / novel: panda-fast -0.22 / -0.25 / -0.12,
-#: panda-fast-64 -0.86 / -0.28 / +0.21). The half-width ``panda`` lost up to 1.4 AP in int8, so it stays fp32.
+#: panda-fast-64 -0.86 / -0.28 / +0.21). An earlier half-width checkpoint lost 0.4-1.4 AP in int8, and the
+#: current ``panda`` was not measured in it, so it stays fp32.
 INT8_BY_DEFAULT = ("panda-fast", "panda-fast-64")
 
 
