@@ -8,6 +8,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass, replace
 
+from .panda import MAX_OPENING
+
 __all__ = ["GripperSpec", "PANDA", "GRASPNET_EVAL"]
 
 
@@ -53,7 +55,7 @@ class GripperSpec:
                 f"{self.height:.5f}-{self.palm_depth:.5f}-{self.w_ref:.5f}")
 
 
-#: Franka Emika Panda hand: 0.08 m opening, fingers about 1 cm thick and 2 cm wide.
-PANDA = GripperSpec(name="panda", max_width=0.08)
+#: Franka Emika Panda hand (:data:`dyngrasp.panda.MAX_OPENING`), fingers about 1 cm thick and 2 cm wide.
+PANDA = GripperSpec(name="panda", max_width=MAX_OPENING)
 #: The hard-coded gripper of graspnetAPI's evaluator (width clipped to 0.10 m).
 GRASPNET_EVAL = GripperSpec(name="graspnet_eval", max_width=0.10)

@@ -9,7 +9,9 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["PANDA_FINGER", "PANDA_HAND", "PANDA_HAND_HALF_WIDTH", "PANDA_MAX_WIDTH", "PANDA_TABLE_SINK",
+from .panda import MAX_OPENING
+
+__all__ = ["PANDA_FINGER", "PANDA_HAND", "PANDA_HAND_HALF_WIDTH", "PANDA_TABLE_SINK",
            "panda_box_test"]
 
 #: The Franka Panda hand as PyBullet simulates it (convex hulls of pybullet_data's franka_panda collision
@@ -19,7 +21,6 @@ __all__ = ["PANDA_FINGER", "PANDA_HAND", "PANDA_HAND_HALF_WIDTH", "PANDA_MAX_WID
 PANDA_FINGER = (0.0538, 0.021, 0.02)  # length, height, thickness (m)
 PANDA_HAND = ((0.0462, 0.076, 0.041), (0.076, 0.138, 0.063))  # (from, to behind the tips, height) per block
 PANDA_HAND_HALF_WIDTH = 0.104  # m
-PANDA_MAX_WIDTH = 0.08  # m
 PANDA_TABLE_SINK = 0.003  # m, box corners this far below the table top still pass (the hulls are rounded)
 
 
@@ -45,7 +46,7 @@ def panda_box_test(points: np.ndarray, translations: np.ndarray, rotations: np.n
     if n == 0:
         return collision
     L, H, T = PANDA_FINGER
-    w_all = np.minimum(np.asarray(widths, dtype=float), PANDA_MAX_WIDTH) / 2.0
+    w_all = np.minimum(np.asarray(widths, dtype=float), MAX_OPENING) / 2.0
     d_all = np.asarray(depths, dtype=float)
     if table is not None:  # exact: the boxes' corners against the plane
         p0, up = np.asarray(table[0], dtype=float), np.asarray(table[1], dtype=float)

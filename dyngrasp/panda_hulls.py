@@ -28,6 +28,8 @@ import numpy as np
 import trimesh
 from scipy.spatial import ConvexHull, cKDTree
 
+from .panda import MAX_OPENING
+
 if TYPE_CHECKING:
     from .labels.pad_contacts import PadGeometry
 
@@ -43,7 +45,6 @@ PANDA_SPAWN_TOLERANCE = 0.002
 #: distance between the hand and an object is the true gap minus 2 margins, to the table minus 1.
 PYBULLET_MARGIN = 0.001
 HULL_SAMPLE = 0.003  # m, spacing of the surface samples on the hand hulls
-_MAX_OPENING = 0.08  # m
 PAD_FACE_RECESS = 0.003  # m: the finger hull's inner face recedes 2.5 mm from tip to base; beyond are its sides
 
 
@@ -131,7 +132,7 @@ def hull_penetration(translations: np.ndarray, rotations: np.ndarray, widths: np
     obj_pen, table_pen = np.zeros(n), np.full(n, -np.inf)
     for i in range(n):
         R, t = np.asarray(rotations[i], dtype=float), np.asarray(translations[i], dtype=float)
-        q = min(float(widths[i]), _MAX_OPENING) / 2.0
+        q = min(float(widths[i]), MAX_OPENING) / 2.0
         hulls = (hand, left0.shifted(q), right0.shifted(-q))
         origin = t + float(depths[i]) * R[:, 0]  # the tip frame in the grasps' frame
         verts = np.concatenate([h.vertices for h in hulls]) @ R.T + origin

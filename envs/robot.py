@@ -22,6 +22,8 @@ from pathlib import Path
 
 import numpy as np
 
+from dyngrasp.panda import MAX_OPENING, STATE_SIZE, RobotState
+
 from .config import RobotConfig
 from .sim import Sim
 
@@ -32,8 +34,6 @@ FINGER_JOINTS = [9, 10]
 FINGER_LINKS = [9, 10]
 HAND_LINK = 8
 EE_LINK = 11
-MAX_OPENING = 0.08  # m
-STATE_SIZE = 7 + 7 + 3 + 4 + 1
 # Finger pads stiffer than the URDF's soft contact (3e4 N/m, 1e3 N s/m): with the soft pads, convex
 # objects sank in, pivoted and were squeezed out (handover 86 % -> 92 %, conveyor 96 % -> 94 %, 50 seeds).
 _FINGER_CONTACT = {"contactStiffness": 1.0e6, "contactDamping": 1.0e4}
@@ -125,10 +125,10 @@ class Panda:
         return self._gripper_closed
 
     def state(self) -> np.ndarray:
-        """Joint positions (7), velocities (7), EE position (3) and quaternion (4), gripper width (1)."""
+        """``obs["robot"]``: the layout of :class:`dyngrasp.panda.RobotState` (float32)."""
         q, qd = self.sim.joint_states(self.name, ARM_JOINTS)
         p, quat = self.ee_pose()
-        return np.concatenate([q, qd, p, quat, [self.gripper_width()]]).astype(np.float32)
+        return RobotState(q, qd, p, quat, self.gripper_width()).to_array()
 
     # ------------------------------------------------------------------ control
     def apply_action(self, action: np.ndarray) -> None:

@@ -39,24 +39,36 @@ object poses through ``set_scene``; the privileged baseline is ``expert`` with `
 
 from __future__ import annotations
 
+from dataclasses import asdict
 from typing import Any
 
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from . import POLICY_OPTIONS
-from .expert import DESCEND_SPEED, LIFT_ACCEL, LIFT_HEIGHT, LIFT_SPEED, OPEN_WIDTH, PREGRASP_HEIGHT, TIP_CLEARANCE
-from .servo import choose_twin, corner_floor, grasp_to_ee, robot_spheres, rotation_error, twin, twist_action
+from dyngrasp.detection.registry import DETECTORS, detector_config, make_detector
+from dyngrasp.panda import RobotState, robot_spheres
+from dyngrasp.registry import OptionError
 
-__all__ = ["ClosedLoopPolicy", "CLOSED_LOOP_OPTIONS", "PRIVILEGED_DETECTORS"]
+from .options import ClosedLoopOptions
+from .servo import (
+    DESCEND_SPEED,
+    LIFT_ACCEL,
+    LIFT_HEIGHT,
+    LIFT_SPEED,
+    PREGRASP_HEIGHT,
+    TIP_CLEARANCE,
+    choose_twin,
+    corner_floor,
+    grasp_to_ee,
+    rotation_error,
+    twin,
+    twist_action,
+)
 
-#: Options of :class:`ClosedLoopPolicy` (``make_policy("closed_loop", env, options=...)``), with their defaults.
-CLOSED_LOOP_OPTIONS = POLICY_OPTIONS["closed_loop"]
-#: Detectors that need ground truth (``set_scene``) and so are refused here.
-PRIVILEGED_DETECTORS = ("oracle",)
-#: ``mask``: ``foreground`` = workspace pixels ``fg_height`` above the support; ``workspace`` = the whole
-#: workspace box, support included; ``auto`` = foreground for rngnet, workspace for the others.
-MASK_MODES = ("auto", "foreground", "workspace")
+__all__ = ["ClosedLoopPolicy"]
+
+# ``mask`` (ClosedLoopOptions): ``foreground`` = workspace pixels ``fg_height`` above the support; ``workspace`` =
+# the whole workspace box, support included; ``auto`` = foreground for rngnet, workspace for the others.
 HOME = np.array([0.42, 0.0, 0.42])  # m: where the arm waits while it looks (out of the camera's view of the scene)
 REACH = (0.22, 0.80)  # m: horizontal distance of an EE target from the base the arm reaches from above
 FAIL_RADIUS = 0.03  # m: grasps this close to a failed one are penalised
@@ -69,36 +81,30 @@ HOLD_TIME = 1.6  # s held up (success needs 1.0 s held 0.10 m up)
 class ClosedLoopPolicy:
     """Detector -> association/velocity -> servo -> close -> lift. ``act(obs, info)`` ignores ``info``."""
 
-    def __init__(self, env, **options: Any) -> None:
+    def __init__(self, env, options: ClosedLoopOptions | None = None) -> None:
         u = env.unwrapped
-        opts = {**CLOSED_LOOP_OPTIONS, **options}
+        options = options or ClosedLoopOptions()
+        opts = asdict(options)
         if u.cfg.robot.control_mode != "ee_twist":
             raise ValueError("the closed_loop policy drives robot.control_mode='ee_twist', got "
                              f"{u.cfg.robot.control_mode!r}")
         if u.cfg.obs_mode != "rgbd":
             raise ValueError("the closed_loop policy sees through the camera: make the env with obs_mode='rgbd' "
                              f"(got obs_mode={u.cfg.obs_mode!r})")
-        from dyngrasp.evaluation.ap import DETECTORS, make_detector
-
         name = opts["detector"]
-        if name in PRIVILEGED_DETECTORS:
-            raise ValueError(f"detector {name!r} needs privileged object poses (set_scene); closed_loop uses "
-                             "observations only; use --policy expert --policy-arg grasp_source=oracle for "
-                             f"the privileged baseline; valid detectors: "
-                             f"{', '.join(d for d in DETECTORS if d not in PRIVILEGED_DETECTORS)}")
+        valid = ", ".join(DETECTORS.names(privileged=False))
         if name not in DETECTORS:
-            raise ValueError(f"unknown detector {name!r}; valid detectors: "
-                             f"{', '.join(d for d in DETECTORS if d not in PRIVILEGED_DETECTORS)}")
-        self.opts = opts = self._check(opts)
+            raise OptionError(f"unknown detector {name!r}; valid detectors: {valid}")
+        if DETECTORS.entry(name).meta.get("privileged"):
+            raise OptionError(f"detector {name!r} needs privileged object poses (set_scene); closed_loop uses "
+                              "observations only; use --policy expert --policy-arg grasp_source=oracle for "
+                              f"the privileged baseline; valid detectors: {valid}")
+        self.opts = opts
         det_opts = dict(opts["detector_options"] or {})
         if opts["num_centers"] is not None:
-            if name != "rngnet":
-                raise ValueError(f"num_centers is an option of the rngnet detector, not of {name!r}")
             det_opts.setdefault("num_centers", int(opts["num_centers"]))
-        try:
-            self.detector = make_detector(name, seed=0, options=det_opts or None)
-        except TypeError as e:
-            raise ValueError(f"bad detector_options for {name!r}: {e}") from None
+        self.detector_options = DETECTORS.options(name, det_opts)
+        self.detector = make_detector(name, self.detector_options, seed=0)
         self.detector_name = name
         # rngnet samples its patch centres uniformly inside the mask: only the objects' pixels; the other
         # detectors fit the support plane and test collisions on the masked cloud: the support stays in
@@ -115,37 +121,6 @@ class ClosedLoopPolicy:
         self.reset(None, {})
 
     # ------------------------------------------------------------------ set-up
-    @staticmethod
-    def _check(o: dict) -> dict:
-        def num(key, lo, hi, integer=False):
-            v = o[key]
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not lo <= v <= hi \
-                    or (integer and int(v) != v):
-                kind = "an integer" if integer else "a number"
-                raise ValueError(f"{key} must be {kind} in [{lo}, {hi}], got {v!r}")
-            o[key] = int(v) if integer else float(v)
-
-        num("detect_every", 1, 100, integer=True)
-        num("max_tilt_deg", 0.0, 60.0)
-        num("max_width", 0.01, OPEN_WIDTH)
-        num("fg_height", 0.0, 0.05)
-        num("workspace_margin", 0.0, 0.2)
-        num("max_height", 0.05, 0.6)
-        num("track_radius", 0.03, 0.3)
-        num("assoc_dist", 0.005, 0.2)
-        num("lock_dist", 0.0, PREGRASP_HEIGHT)
-        num("extra_depth", 0.0, 0.04)
-        num("empty_width", 0.0, 0.02)
-        if o["num_centers"] is not None:
-            num("num_centers", 1, 4096, integer=True)
-        if o["mask"] not in MASK_MODES:
-            raise ValueError(f"mask must be one of {', '.join(MASK_MODES)}, got {o['mask']!r}")
-        if not isinstance(o["feedforward"], bool) and o["feedforward"] != "auto":
-            raise ValueError(f"feedforward must be true, false or auto, got {o['feedforward']!r}")
-        if o["detector_options"] is not None and not isinstance(o["detector_options"], dict):
-            raise ValueError(f"detector_options must be a mapping, got {o['detector_options']!r}")
-        return o
-
     def _workspace(self, cfg) -> tuple[float | None, np.ndarray]:
         """Support height (None: nothing below) and the workspace box (lo, hi) in the world, from the
         scene's layout (the table square or the belt); the top is ``max_height`` above the support."""
@@ -167,6 +142,11 @@ class ClosedLoopPolicy:
         return None, np.array([[0.3, -0.3, 0.12], [0.75, 0.3, 0.55]])
 
     # ------------------------------------------------------------------ API
+    def resolved(self) -> dict[str, Any]:
+        """For result files: the detector's resolved configuration and the mask mode ``auto`` chose."""
+        return {"detector": detector_config(self.detector_name, self.detector, self.detector_options),
+                "mask": self.mask_mode, "feedforward": self.opts["feedforward"]}
+
     def reset(self, obs, info) -> None:
         self.t = 0.0
         self.steps = 0
@@ -189,9 +169,9 @@ class ClosedLoopPolicy:
         self.detections = 0
 
     def act(self, obs: dict, info: dict | None = None) -> np.ndarray:
-        robot = np.asarray(obs["robot"], float)
-        q, ee, R_ee, width = robot[:7], robot[14:17], Rotation.from_quat(robot[17:21]), float(robot[21])
-        self.q7 = float(q[6])
+        robot = RobotState.from_obs(obs["robot"])
+        q, ee, R_ee, width = robot.q, robot.ee_position, Rotation.from_quat(robot.ee_quaternion), robot.width
+        self.q7 = robot.wrist
         self.t = self.steps * self.dt
         self.steps += 1
         self.timer += self.dt

@@ -9,7 +9,7 @@ Where the grasp comes from (``grasp_source``):
   :class:`~dyngrasp.detection.oracle.OracleDetector` uses them) posed at its current pose, kept
   when the Panda can execute them (approach within ``max_tilt_deg`` of straight down, width, height
   above the support) and collision-free against the other objects, the obstacles and the support,
-  ranked by 1.1 - mu with tie-breakers (:mod:`policies.oracle_grasps`). A target without any is
+  ranked by 1.1 - mu with tie-breakers (:mod:`dyngrasp.labels.oracle_grasps`). A target without any is
   skipped for now; when no object has one, the planner below picks the grasp.
 * ``"planner"``: a top-down grasp planned here with the same ray-cast force-closure model on the
   object's mesh (closing yaw x height x offset), with a rim and a neighbour penalty.
@@ -26,25 +26,16 @@ from scipy.spatial.transform import Rotation
 from dyngrasp.grippers import PANDA
 from dyngrasp.labels.antipodal import MeshCaster, antipodal_arrays
 from dyngrasp.objects import CatalogueObject, catalogue, get_object
+from dyngrasp.panda import FINGERTIP_DROP, MAX_OPENING, WRIST_LIMIT, RobotState
 
-from . import POLICY_OPTIONS
+from .options import ExpertOptions
+from .servo import DESCEND_SPEED, LIFT_ACCEL, LIFT_HEIGHT, LIFT_SPEED, PREGRASP_HEIGHT, TIP_CLEARANCE
 
-__all__ = ["ExpertPolicy", "GRASP_SOURCES", "EXPERT_OPTIONS"]
+__all__ = ["ExpertPolicy"]
 
-MAX_GRASP_WIDTH = 0.072  # m: the Panda opens 0.08 m; keep a margin for the fingers' approach
-PREGRASP_HEIGHT = 0.10  # m above the grasp point
-LIFT_HEIGHT = 0.16  # m above the pick point (success needs 0.10)
-LIFT_SPEED = 0.2  # m/s, top lifting speed
-LIFT_ACCEL = 0.8  # m/s^2, lifting speed ramp
-DESCEND_SPEED = 0.25  # m/s, top descending speed (slows to 3 cm/s at the grasp height)
-TIP_CLEARANCE = 0.01  # m: closing line above any support surface
-FINGERTIP_DROP = 0.006  # m: the closing line (near the fingertips) lies this far below the EE point
-OPEN_WIDTH = 0.08  # m: the Panda's full opening, with which the fingers come down
+MAX_GRASP_WIDTH = 0.072  # m: 8 mm below MAX_OPENING, a margin for the fingers' approach
+OPEN_WIDTH = MAX_OPENING  # m: the fingers come down fully open
 PLAN_MUS = (0.2, 0.3, 0.4, 0.5, 0.6)  # friction the planner may rely on (the simulated pads give ~0.96)
-WRIST_LIMIT = 2.75  # rad: keep joint 7 this far inside its +-2.97 rad range
-GRASP_SOURCES = ("oracle", "planner")
-#: Options of :class:`ExpertPolicy` (``make_policy("expert", env, options=...)``), with their defaults.
-EXPERT_OPTIONS = POLICY_OPTIONS["expert"]
 REPLAN_TURN = 0.25  # rad: an oracle grasp is planned again when its object turns this much before closing
 OBSTACLE_MAX_SIZE = 0.6  # m: obstacles larger than this (table, belt) are the support plane, not boxes
 
@@ -52,20 +43,16 @@ OBSTACLE_MAX_SIZE = 0.6  # m: obstacles larger than this (table, belt) are the s
 class ExpertPolicy:
     """Scripted interceptor. ``act(obs, info) -> action`` for the 7-D ``ee_twist`` action."""
 
-    def __init__(self, env, grasp_source: str = EXPERT_OPTIONS["grasp_source"],
-                 max_tilt_deg: float = EXPERT_OPTIONS["max_tilt_deg"]) -> None:
+    def __init__(self, env, options: ExpertOptions | None = None) -> None:
         u = env.unwrapped
+        options = options or ExpertOptions()
         if u.cfg.robot.control_mode != "ee_twist":
             raise ValueError("the expert drives robot.control_mode='ee_twist'")
-        if grasp_source not in GRASP_SOURCES:
-            raise ValueError(f"unknown grasp_source {grasp_source!r}; valid: {', '.join(GRASP_SOURCES)}")
-        if isinstance(max_tilt_deg, bool) or not isinstance(max_tilt_deg, (int, float)) \
-                or not 0.0 <= float(max_tilt_deg) <= 60.0:
-            raise ValueError(f"max_tilt_deg must be a number in [0, 60], got {max_tilt_deg!r}")
+        grasp_source, max_tilt_deg = options.grasp_source, options.max_tilt_deg
         self.grasp_source = grasp_source
         self.oracle = None
         if grasp_source == "oracle":
-            from .oracle_grasps import OracleGraspPlanner
+            from dyngrasp.labels.oracle_grasps import OracleGraspPlanner
 
             self.oracle = OracleGraspPlanner(PANDA, max_tilt_deg=float(max_tilt_deg))
         self.env = u
@@ -113,11 +100,11 @@ class ExpertPolicy:
         self.q7 = 0.0
 
     def act(self, obs: dict, info: dict) -> np.ndarray:
-        robot = obs["robot"]
-        ee = robot[14:17].astype(float)
-        R_ee = Rotation.from_quat(robot[17:21])
-        width = float(robot[21])
-        self.q7 = float(robot[6])
+        robot = RobotState.from_obs(obs["robot"])
+        ee = robot.ee_position
+        R_ee = Rotation.from_quat(robot.ee_quaternion)
+        width = robot.width
+        self.q7 = robot.wrist
         objects = {o["name"]: o for o in info.get("objects", [])}
         self.timer += self.dt
 

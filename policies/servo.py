@@ -1,5 +1,6 @@
-"""End-effector helpers for the scripted policies: grasp -> EE pose, the Panda's gripper twin and wrist
-range, the twist action, and the Panda's forward kinematics (to mask the robot out of camera images).
+"""End-effector helpers for the scripted policies: their motion profile (pre-grasp, descent, lift), grasp -> EE
+pose, the Panda's gripper twin and wrist range and the twist action. The Panda's dimensions and forward
+kinematics are :mod:`dyngrasp.panda`'s.
 
 The math follows :class:`policies.expert.ExpertPolicy` (its ``_twin``, ``_rot_error``, ``_twist`` and
 ``_corner_floor``), written here as pure functions so that a policy without the expert's privileged
@@ -7,7 +8,7 @@ state can use it; the expert itself is unchanged.
 
 Conventions: a grasp (graspnetAPI frame) has columns x = approach, y = closing, z = height, fingertips
 at ``t + depth * x``. The Panda's EE (``panda_grasptarget``) has z = approach, y = closing and sits
-:data:`~policies.expert.FINGERTIP_DROP` behind the closing line near the fingertips.
+:data:`~dyngrasp.panda.FINGERTIP_DROP` behind the closing line near the fingertips.
 """
 
 from __future__ import annotations
@@ -15,10 +16,18 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from .expert import FINGERTIP_DROP, WRIST_LIMIT
+from dyngrasp.panda import FINGERTIP_DROP, WRIST_LIMIT
+
+from .options import PREGRASP_HEIGHT
 
 __all__ = ["grasp_to_ee", "twin", "choose_twin", "rotation_error", "twist_action", "corner_floor",
-           "panda_link_frames", "robot_spheres"]
+           "PREGRASP_HEIGHT", "LIFT_HEIGHT", "LIFT_SPEED", "LIFT_ACCEL", "DESCEND_SPEED", "TIP_CLEARANCE"]
+
+LIFT_HEIGHT = 0.16  # m above the pick point (success needs 0.10)
+LIFT_SPEED = 0.2  # m/s, top lifting speed
+LIFT_ACCEL = 0.8  # m/s^2, lifting speed ramp
+DESCEND_SPEED = 0.25  # m/s, top descending speed (slows to 3 cm/s at the grasp height)
+TIP_CLEARANCE = 0.01  # m: closing line above any support surface
 
 _TWIN = np.array([-1.0, -1.0, 1.0])  # columns x, y flipped: the same grasp turned by pi about the approach
 
@@ -86,64 +95,3 @@ def corner_floor(M: np.ndarray, support_z: float) -> float:
     within 4 mm of a support plane at ``support_z`` (``ExpertPolicy._corner_floor``)."""
     low = 0.007 * M[2, 2] - 0.0105 * abs(M[2, 0]) - 0.055 * abs(M[2, 1])
     return support_z + 0.004 - low
-
-
-# ---------------------------------------------------------------------- kinematics
-# pybullet_data's panda.urdf: joint origins (xyz, roll about x) of joints 1-7, then the flange (0.107),
-# the hand (turned -pi/4 about z) and the grasp target 0.105 beyond the hand
-_JOINTS = (((0.0, 0.0, 0.333), 0.0), ((0.0, 0.0, 0.0), -np.pi / 2), ((0.0, -0.316, 0.0), np.pi / 2),
-           ((0.0825, 0.0, 0.0), np.pi / 2), ((-0.0825, 0.384, 0.0), -np.pi / 2), ((0.0, 0.0, 0.0), np.pi / 2),
-           ((0.088, 0.0, 0.0), np.pi / 2))
-
-
-def _tf(xyz, roll: float, yaw: float) -> np.ndarray:
-    cr, sr, cy, sy = np.cos(roll), np.sin(roll), np.cos(yaw), np.sin(yaw)
-    Rx = np.array([[1.0, 0.0, 0.0], [0.0, cr, -sr], [0.0, sr, cr]])
-    Rz = np.array([[cy, -sy, 0.0], [sy, cy, 0.0], [0.0, 0.0, 1.0]])
-    T = np.eye(4)
-    T[:3, :3] = Rx @ Rz
-    T[:3, 3] = xyz
-    return T
-
-
-def panda_link_frames(q: np.ndarray, base: np.ndarray | None = None) -> list[np.ndarray]:
-    """World 4x4 frames of the Panda's links 0-7, the hand and the grasp target (10 frames) for the joint
-    positions ``q`` (7,), base at ``base`` (4x4, default the world origin)."""
-    T = np.eye(4) if base is None else np.asarray(base, float)
-    out = [T]
-    for (xyz, roll), qi in zip(_JOINTS, np.asarray(q, float)[:7], strict=True):
-        T = T @ _tf(xyz, roll, qi)
-        out.append(T)
-    hand = T @ _tf((0.0, 0.0, 0.107), 0.0, -np.pi / 4)
-    out.append(hand)
-    out.append(hand @ _tf((0.0, 0.0, 0.105), 0.0, 0.0))
-    return out
-
-
-def robot_spheres(q: np.ndarray, width: float, link_radius: float = 0.12, hand_radius: float = 0.06,
-                  finger_radius: float = 0.03, step: float = 0.04) -> tuple[np.ndarray, np.ndarray]:
-    """Spheres (centres (K, 3), radii (K,)) covering the Panda at joint positions ``q`` with the gripper
-    opened ``width`` (m): the arm's links along the chain of link origins, the hand across its closing
-    axis, the two fingers. Points inside them are the robot's own."""
-    F = panda_link_frames(q)
-    pts = [F[i][:3, 3] for i in range(len(F) - 1)]  # links 0-7 and the hand
-    centres, radii = [], []
-    for a, b in zip(pts[:-1], pts[1:], strict=True):
-        n = max(int(np.ceil(np.linalg.norm(b - a) / step)), 1)
-        s = np.linspace(0.0, 1.0, n + 1)[:, None]
-        centres.append(a + s * (b - a))
-        radii.append(np.full(n + 1, link_radius))
-    for T in F[1:8]:  # the joint housings: cylinders along each joint's axis
-        for off in (-0.07, 0.07):
-            centres.append((T[:3, 3] + off * T[:3, 2])[None])
-            radii.append([link_radius])
-    hand = F[-2]
-    y, z, o = hand[:3, 1], hand[:3, 2], hand[:3, 3]
-    for off in (-0.08, -0.04, 0.0, 0.04, 0.08):  # the hand: 0.21 m across, 0.066 m deep
-        centres.append((o + 0.02 * z + off * y)[None])
-        radii.append([hand_radius])
-    for sgn in (-1.0, 1.0):  # fingers: 5.84 cm beyond the hand, 5.4 cm long
-        for dz in (0.07, 0.095):
-            centres.append((o + dz * z + sgn * (width / 2 + 0.01) * y)[None])
-            radii.append([finger_radius])
-    return np.concatenate(centres), np.concatenate([np.asarray(r, float) for r in radii])

@@ -13,7 +13,7 @@ from dyngrasp.labels.antipodal import MeshCaster
 from dyngrasp.labels.scene_labels import OccupancyGrid, collides
 from dyngrasp.objects import get_object
 from policies import POLICY_OPTIONS, make_policy
-from policies.oracle_grasps import SIM_FINGERS
+from dyngrasp.labels.oracle_grasps import SIM_FINGERS
 
 
 @pytest.fixture(scope="module")

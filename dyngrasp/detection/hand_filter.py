@@ -20,7 +20,8 @@ import numpy as np
 from ..geometry import RGBDFrame, deproject
 from ..grasps import GraspSet
 from ..grippers import PANDA, GripperSpec
-from ..panda_hand import PANDA_MAX_WIDTH, PANDA_TABLE_SINK, panda_box_test
+from ..panda import MAX_OPENING
+from ..panda_hand import PANDA_TABLE_SINK, panda_box_test
 from .heuristic import _voxel_down, dominant_plane
 
 __all__ = ["HandFilter"]
@@ -61,7 +62,7 @@ class HandFilter:
             cloud = cloud[np.abs(cloud @ n + c) > self.plane_thresh]
             table = (-c * n, n)
         return panda_box_test(cloud, grasps.translations, grasps.rotations, grasps.widths, grasps.depths,
-                              table=table, sink=self.sink, scale=self.gripper.max_width / PANDA_MAX_WIDTH)
+                              table=table, sink=self.sink, scale=self.gripper.max_width / MAX_OPENING)
 
     def detect(self, frame: RGBDFrame, mask: np.ndarray | None = None) -> GraspSet:
         """The wrapped detector's grasps whose hand clears the observed scene."""

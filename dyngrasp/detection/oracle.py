@@ -99,7 +99,8 @@ class OracleDetector:
 
     def _hand_collides(self, g: GraspSet, frame: RGBDFrame) -> np.ndarray:
         """(N,) bool: the Panda hand of each camera-frame grasp hits a posed object's model points or the table."""
-        from ..panda_hand import PANDA_MAX_WIDTH, panda_box_test
+        from ..panda import MAX_OPENING
+        from ..panda_hand import panda_box_test
 
         T_cam_world = invert_transform(frame.T_world_cam)
         pts = [transform_points(T_cam_world @ T, _object_points(o)) for o, T in self.object_poses.values()]
@@ -109,7 +110,7 @@ class OracleDetector:
             table = (transform_points(T_cam_world, np.array([[0.0, 0.0, table_z]]))[0], T_cam_world[:3, 2])
         cloud = np.concatenate(pts) if pts else np.zeros((0, 3))
         return panda_box_test(cloud, g.translations, g.rotations, g.widths, g.depths, table=table,
-                              scale=self.gripper.max_width / PANDA_MAX_WIDTH)  # the hand scales with the gripper
+                              scale=self.gripper.max_width / MAX_OPENING)  # the hand scales with the gripper
 
     def _degrade(self, g: GraspSet) -> GraspSet:
         n = len(g)

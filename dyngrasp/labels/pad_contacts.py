@@ -32,7 +32,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..grasps import GraspSet
-from ..panda_hand import PANDA_FINGER, PANDA_HAND, PANDA_MAX_WIDTH
+from ..panda import MAX_OPENING
+from ..panda_hand import PANDA_FINGER, PANDA_HAND
 from .antipodal import MU_LIST, AntipodalResult, MeshCaster, _min_friction, _mu_of
 
 __all__ = ["PadGeometry", "PANDA_PAD", "pad_scores", "pad_arrays"]
@@ -73,7 +74,7 @@ class PadGeometry:
 
 #: The Panda's finger as PyBullet simulates it (:mod:`dyngrasp.panda_hand`): the inner face reaches
 #: 4.62 cm behind the fingertips (where the hand body begins) and is 2.1 cm tall.
-PANDA_PAD = PadGeometry(length=PANDA_HAND[0][0], height=PANDA_FINGER[1], max_opening=PANDA_MAX_WIDTH)
+PANDA_PAD = PadGeometry(length=PANDA_HAND[0][0], height=PANDA_FINGER[1], max_opening=MAX_OPENING)
 
 def pad_arrays(caster: MeshCaster, centres: np.ndarray, approach: np.ndarray, closing: np.ndarray,
                widths: np.ndarray, pad: PadGeometry = PANDA_PAD, mus=MU_LIST, tol: float = 1e-3,

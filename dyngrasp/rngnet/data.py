@@ -123,7 +123,8 @@ def _panda_rescored(g: GraspSet, poses: dict[int, tuple[str, np.ndarray]], gripp
     from ..labels.antipodal import MeshCaster
     from ..labels.pad_contacts import PANDA_PAD, pad_scores
     from ..objects import get_object
-    from ..panda_hand import PANDA_MAX_WIDTH, panda_box_test
+    from ..panda import MAX_OPENING
+    from ..panda_hand import panda_box_test
 
     pad = PANDA_PAD if pad is None else pad
     mu = np.full(len(g), -1.0)
@@ -138,7 +139,7 @@ def _panda_rescored(g: GraspSet, poses: dict[int, tuple[str, np.ndarray]], gripp
     cloud = np.concatenate([transform_points(T, model_points(n)) for n, T in poses.values()])
     table = (np.zeros(3), np.array([0.0, 0.0, 1.0]))
     hit = panda_box_test(cloud, g.translations, g.rotations, g.widths, g.depths, table=table,
-                         scale=gripper.max_width / PANDA_MAX_WIDTH)
+                         scale=gripper.max_width / MAX_OPENING)
     free = np.nonzero(~hit)[0]
     g = g[free]
     return GraspSet(g.translations, g.rotations, g.widths, g.depths, 1.1 - mu[free], g.object_ids, g.frame, g.heights)

@@ -19,7 +19,7 @@ from ..geometry import RGBDFrame
 from ..grasps import GraspSet
 from ..grippers import PANDA, GripperSpec
 from .decode import collision_free, decode
-from .model import ModelConfig, RNGNet
+from .model import CHECKPOINT_FORMAT, ModelConfig, RNGNet
 from .patches import (
     denoise_depth,
     estimate_depth_noise,
@@ -30,7 +30,6 @@ from .patches import (
     scene_cloud,
     uniform_centres,
 )
-from .train import CHECKPOINT_FORMAT
 
 __all__ = ["RNGNetDetector", "default_checkpoint", "load_checkpoint", "CheckpointError", "make_forward", "BACKENDS",
            "export_onnx", "ort_session", "SHIPPED_CHECKPOINTS", "INT8_BY_DEFAULT"]
@@ -157,11 +156,16 @@ def default_checkpoint(name: str = "panda") -> Path:
     return Path(str(resources.files("dyngrasp.rngnet") / "checkpoints" / SHIPPED_CHECKPOINTS[name]))
 
 
+def _checkpoint_path(path: str | Path | None) -> Path:
+    shipped = path is None or (isinstance(path, str) and path in SHIPPED_CHECKPOINTS)
+    return default_checkpoint(path or "panda") if shipped else Path(path)
+
+
 def load_checkpoint(path: str | Path | None = None) -> tuple[RNGNet, dict[str, Any]]:
     """Network (eval mode) and checkpoint dict of a ``model.pt`` path or a shipped name (None: ``panda``); clear
     errors for a missing file or mismatched weights."""
     shipped = path is None or (isinstance(path, str) and path in SHIPPED_CHECKPOINTS)
-    p = default_checkpoint(path or "panda") if shipped else Path(path)
+    p = _checkpoint_path(path)
     if not p.exists():
         hint = " (the shipped checkpoint is missing: reinstall dyngrasp)" if shipped else ""
         raise CheckpointError(f"RNGNet checkpoint not found: {p}{hint}")
@@ -256,6 +260,7 @@ class RNGNetDetector:
         if threads:
             torch.set_num_threads(int(threads))
         self.net, ck = load_checkpoint(checkpoint)
+        self.checkpoint_path = _checkpoint_path(checkpoint)
         self.device = torch.device(device)
         self.net.to(self.device)
         self.gamma, self.beta = ck["gamma"].float(), ck["beta"].float()
@@ -282,6 +287,18 @@ class RNGNetDetector:
         self.checkpoint_info = {k: ck.get(k) for k in ("step", "elapsed_s")}
         self._forward = self._make_forward(backend)
         self.last_timing: dict[str, float] = {}
+
+    def resolved(self) -> dict[str, Any]:
+        """What this detector runs with, for result files: the checkpoint (path, SHA-256), the backend that
+        ``auto`` chose, the patch size, centres, grasp depth and width margin (m) and torch's thread count."""
+        import hashlib
+
+        return {"checkpoint": str(self.checkpoint_path),
+                "checkpoint_sha256": hashlib.sha256(self.checkpoint_path.read_bytes()).hexdigest(),
+                "backend": self.backend, "patch_size": self.patch_size, "num_centers": self.num_centers,
+                "center_mode": self.center_mode, "top_k": self.top_k, "grasp_depth": self.grasp_depth,
+                "width_margin": self.width_margin, "torch_threads": torch.get_num_threads(),
+                "trained_step": self.checkpoint_info.get("step")}
 
     def _make_forward(self, backend: str):
         return make_forward(self.net, backend, self.patch_size, self._calibration_patches)

@@ -18,7 +18,11 @@ import torch.nn.functional as F
 
 from .anchors import ANCHORS, THETA_BINS, decode_theta
 
-__all__ = ["ModelConfig", "RNGNet"]
+__all__ = ["ModelConfig", "RNGNet", "CHECKPOINT_FORMAT"]
+
+#: Version of the ``model.pt`` layout that :func:`dyngrasp.rngnet.detector.load_checkpoint` reads and
+#: :func:`dyngrasp.rngnet.train.save_checkpoint` writes.
+CHECKPOINT_FORMAT = 1
 
 
 @dataclass(frozen=True)

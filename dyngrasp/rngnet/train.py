@@ -22,14 +22,11 @@ from ..grasps import rngnet_angles
 from ..grippers import PANDA
 from .anchors import initial_anchors, shift_anchors
 from .data import load_shards
-from .model import ModelConfig, RNGNet
+from .model import CHECKPOINT_FORMAT, ModelConfig, RNGNet
 from .sampler import PatchSampler, SamplerConfig
 from .targets import rngnet_loss
 
 __all__ = ["TrainConfig", "train", "save_checkpoint", "CHECKPOINT_FORMAT"]
-
-CHECKPOINT_FORMAT = 1
-
 
 @dataclass
 class TrainConfig:

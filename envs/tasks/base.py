@@ -7,7 +7,6 @@ from abc import ABC, abstractmethod
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 from dyngrasp.objects import CatalogueObject, catalogue, get_object, object_names
 
@@ -201,7 +200,3 @@ class Task(ABC):
                 z = self.sim.get_pose(name)[0][2]
                 best = max(best, 0.25 + 0.25 * min(1.0, (z - mon.pick_z) / self.cfg.task.lift_height))
         return float(r + best)
-
-
-def random_yaw(rng: np.random.Generator) -> np.ndarray:
-    return Rotation.from_euler("z", rng.uniform(0, 2 * np.pi)).as_quat()

@@ -98,8 +98,8 @@ Patch Normalization"); no-scale-norm: XYZ re-centred but divided by the fixed w_
 def _sampler_for(ablation: str, patch_size: int) -> tuple[Any, Any]:
     """SamplerConfig and ModelConfig of an ablation: one name of ``ABLATIONS`` or several joined by '+'
     (``fixed-size+no-scale-aug``: both switched off)."""
-    from .rngnet.model import ModelConfig
-    from .rngnet.sampler import SamplerConfig
+    from ..rngnet.model import ModelConfig
+    from ..rngnet.sampler import SamplerConfig
 
     s: dict[str, Any] = {"patch_size": patch_size}
     m: dict[str, Any] = {}
@@ -112,7 +112,7 @@ def _sampler_for(ablation: str, patch_size: int) -> tuple[Any, Any]:
 
 
 def data_build(args: argparse.Namespace) -> int:
-    from .rngnet.data import build_dataset
+    from ..rngnet.data import build_dataset
 
     try:
         k, n = (int(v) for v in args.worker.split("/"))
@@ -129,7 +129,7 @@ def data_build(args: argparse.Namespace) -> int:
 
 
 def train_cmd(args: argparse.Namespace) -> int:
-    from .rngnet.train import TrainConfig, train
+    from ..rngnet.train import TrainConfig, train
 
     if not Path(args.data).is_dir():
         raise UserError(f"--data {args.data}: no such folder")
@@ -170,9 +170,9 @@ def _read_depth(path: str, scale: float) -> np.ndarray:
 def detect_cmd(args: argparse.Namespace) -> int:
     import cv2
 
-    from .geometry import RGBDFrame
-    from .grippers import PANDA
-    from .rngnet.detector import RNGNetDetector
+    from ..geometry import RGBDFrame
+    from ..grippers import PANDA
+    from ..rngnet.detector import RNGNetDetector
 
     bgr = cv2.imread(args.rgb, cv2.IMREAD_COLOR)
     if bgr is None:

@@ -50,11 +50,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from dyngrasp.grasps import GraspSet
-from dyngrasp.grippers import PANDA, GripperSpec
-from dyngrasp.labels.antipodal import MeshCaster, antipodal_arrays
-from dyngrasp.labels.object_labels import object_labels, view_rotations
-from dyngrasp.labels.scene_labels import OccupancyGrid, collides
+from ..grasps import GraspSet
+from ..grippers import PANDA, GripperSpec
+from ..panda import MAX_OPENING
+from .antipodal import MeshCaster, antipodal_arrays
+from .object_labels import object_labels, view_rotations
+from .scene_labels import OccupancyGrid, collides
 
 __all__ = ["OracleGrasp", "OracleGraspPlanner", "HAND_BOX", "SIM_FINGERS"]
 
@@ -65,7 +66,7 @@ __all__ = ["OracleGrasp", "OracleGraspPlanner", "HAND_BOX", "SIM_FINGERS"]
 HAND_BOX = ((-0.138, -0.050), (-0.104, 0.104), (-0.032, 0.032))
 #: The simulated Panda's fingers (``finger.obj``: 5.4 cm long, 2.1 cm high, 1.4 cm thick at the tip and
 #: up to 2.6 cm at the base, which the hand box covers) for the collision tests; the labels keep PANDA.
-SIM_FINGERS = GripperSpec(name="panda_sim", max_width=0.08, finger_width=0.015, finger_length=0.055,
+SIM_FINGERS = GripperSpec(name="panda_sim", max_width=MAX_OPENING, finger_width=0.015, finger_length=0.055,
                           height=0.021, palm_depth=0.01)
 _MEMO = 24
 
@@ -111,7 +112,7 @@ def _box_surface(ranges, spacing: float) -> np.ndarray:
 class OracleGraspPlanner:
     """Ranked, executable ground-truth grasps of one object in a scene (see the module docstring)."""
 
-    def __init__(self, gripper: GripperSpec = PANDA, max_tilt_deg: float = 20.0, open_width: float = 0.08,
+    def __init__(self, gripper: GripperSpec = PANDA, max_tilt_deg: float = 20.0, open_width: float = MAX_OPENING,
                  line_clearance: float = 0.010, tip_clearance: float = 0.005, voxel: float = 0.004,
                  max_checked: int = 3000, descent: tuple[float, ...] = (0.03, 0.06, 0.10),
                  w_side: float = 8.0, w_high: float = 1.5, w_tilt: float = 0.3, w_along: float = 0.0,

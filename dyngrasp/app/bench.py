@@ -1,27 +1,28 @@
-"""Benchmark runner: roll a policy out in a scene for N seeded episodes and summarise.
+"""Benchmark runner: roll a policy out in a scene for N seeded episodes, on any executor, and summarise.
 
-Episode ``i`` uses ``env.reset(seed=seed + i)`` (and, for policies with a ``seed``
-method such as ``random``, ``policy.seed(seed + i)``), so an episode's outcome depends
-only on its own seed. The simulator (``envs``) and the policies are imported lazily,
-inside the functions that need them.
+Episode ``i`` is the job of seed ``seed + i`` (:class:`dyngrasp.app.jobs.EpisodeJob`): ``env.reset(seed=seed + i)``
+and, for policies with a ``seed`` method such as ``random``, ``policy.seed(seed + i)``, so an episode's record
+depends only on its own job, whichever executor runs it and in whatever order.
 """
 
 from __future__ import annotations
 
-import contextlib
 import copy
-import math
-import os
+import json
 import re
 import sys
 import time
-from collections.abc import Iterator, Sequence
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any
 
 import yaml
 
-from .evaluation.stats import summarize
+from ..evaluation.stats import summarize
+from ..executors import ExecutorError, WorkerDied, run_jobs
+from ..registry import OptionError
+from .jobs import EpisodeJob, JobError, run_episode
 
 __all__ = [
     "BenchError",
@@ -33,11 +34,9 @@ __all__ = [
     "parse_value",
     "parse_values",
     "merge_overrides",
-    "MAX_VIDEO_FRAMES",
+    "RunOptions",
 ]
 
-MAX_VIDEO_FRAMES = 600
-CLUTTER_KEYS = ("attempts", "successful_attempts", "num_objects", "remaining", "knocked_off_count")
 _NUMBER = re.compile(r"[-+]?(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?")
 _KEY = re.compile(r"[A-Za-z_][A-Za-z0-9_]*(\.[A-Za-z_][A-Za-z0-9_]*)*")
 
@@ -151,105 +150,45 @@ def _dotted(param: str, value: Any) -> dict[str, Any]:
     return d
 
 
-# ---------------------------------------------------------------------- environment
-@contextlib.contextmanager
-def _stdout_to_stderr() -> Iterator[None]:
-    """Send C-level prints (PyBullet's banner) to stderr so that stdout stays readable."""
-    try:
-        fd = sys.stdout.fileno()
-        err = sys.stderr.fileno()
-    except (AttributeError, OSError, ValueError):
-        yield
-        return
-    sys.stdout.flush()
-    saved = os.dup(fd)
-    try:
-        os.dup2(err, fd)
-        yield
-    finally:
-        sys.stdout.flush()
-        os.dup2(saved, fd)
-        os.close(saved)
+# ---------------------------------------------------------------------- runs
+@dataclass(frozen=True)
+class RunOptions:
+    """Where the episodes run (:mod:`dyngrasp.executors`): ``executor``, ``workers``, a Ray cluster ``address``,
+    torch ``threads`` per worker, the JSONL ``stream`` the records go to as they finish, and ``resume`` (skip
+    the seeds already in the stream)."""
+
+    executor: str = "serial"
+    workers: int = 1
+    address: str | None = None
+    threads: int = 1
+    stream: str | None = None
+    resume: bool = False
 
 
-def make_env(env_id: str, overrides: dict[str, Any] | None = None, render_mode: str | None = None) -> Any:
-    """``gym.make(env_id, render_mode=..., **overrides)``.
-
-    Unknown ids and bad configuration raise :class:`BenchError`.
-    """
-    import gymnasium as gym
-
+def _check_request(env_id: str, policy_name: str, policy_options: dict[str, Any] | None) -> None:
+    """Unknown envs, policies and policy options fail here, before any worker starts."""
     import envs
+    import policies
 
     if env_id not in envs.ENV_IDS:
         raise BenchError(f"unknown env {env_id!r}; valid envs: {', '.join(envs.ENV_IDS)}")
-    if overrides and "render_mode" in overrides:
-        raise BenchError("render_mode cannot be overridden here (use --video for rgb_array frames)")
     try:
-        with _stdout_to_stderr():
-            return gym.make(env_id, render_mode=render_mode, **(overrides or {}))
-    except envs.ConfigError as e:
-        raise BenchError(f"bad configuration for {env_id}: {e}") from None
-
-
-def _make_policy(name: str, env: Any, seed: int, options: dict[str, Any] | None = None) -> Any:
-    import policies
-
-    try:
-        return policies.make_policy(name, env, seed=seed, options=options)
-    except ValueError as e:
+        policies.POLICIES.options(policy_name, policy_options)
+    except OptionError as e:
         raise BenchError(str(e)) from None
 
 
-def _plain(v: Any) -> Any:
-    """numpy scalars -> Python scalars."""
-    return v.item() if hasattr(v, "item") and getattr(v, "ndim", 1) == 0 else v
+def _same(items: list[Any], what: str) -> Any:
+    """The one value all workers reported for ``what``; workers that resolved it differently are an error."""
+    first = items[0]
+    for x in items[1:]:
+        if x != first:
+            raise BenchError(f"workers resolved the {what} differently ({json.dumps(first)[:200]} vs "
+                             f"{json.dumps(x)[:200]}); pin it (e.g. the detector backend) or install the same "
+                             "packages on every node")
+    return first
 
 
-def _episode_record(env: Any, seed: int, info: dict, steps: int, ret: float) -> dict[str, Any]:
-    rec: dict[str, Any] = {
-        "seed": int(seed),
-        "success": bool(info.get("success", False)),
-        "failure": str(info.get("failure", "") or ""),
-        "time": float(info.get("time", math.nan)),
-        "steps": int(steps),
-        "return": float(ret),
-    }
-    if "attempts" in info:
-        for k in CLUTTER_KEYS:
-            v = info.get(k)
-            if isinstance(_plain(v), (int, float)) and not isinstance(v, bool):
-                rec[k] = int(_plain(v))
-    return rec
-
-
-class _VideoWriter:
-    """Frames of ``env.render()`` into a video file (mp4 through imageio-ffmpeg), at most ``limit`` frames."""
-
-    def __init__(self, path: str, fps: float, limit: int = MAX_VIDEO_FRAMES) -> None:
-        import imageio.v2 as imageio
-
-        Path(path).parent.mkdir(parents=True, exist_ok=True)
-        self.path, self.limit, self.frames = path, limit, 0
-        if Path(path).suffix.lower() in (".mp4", ".mov", ".mkv", ".avi"):
-            self.writer = imageio.get_writer(path, fps=fps, macro_block_size=8, quality=7)
-        else:
-            self.writer = imageio.get_writer(path, fps=fps)
-
-    @property
-    def full(self) -> bool:
-        return self.frames >= self.limit
-
-    def add(self, frame: Any) -> None:
-        if frame is not None and not self.full:
-            self.writer.append_data(frame)
-            self.frames += 1
-
-    def close(self) -> None:
-        self.writer.close()
-
-
-# ---------------------------------------------------------------------- runs
 def run_episodes(
     env_id: str,
     policy_name: str,
@@ -259,72 +198,58 @@ def run_episodes(
     video: str | None = None,
     progress: bool = True,
     policy_options: dict[str, Any] | None = None,
+    run: RunOptions | None = None,
 ) -> dict[str, Any]:
     """Run ``episodes`` episodes of ``policy_name`` in ``env_id`` and summarise them.
 
-    Episode ``i`` is reset with ``seed + i`` and stepped until terminated or truncated.
-    ``overrides`` are nested ``gym.make`` kwargs. With ``video``, the env renders
-    ``rgb_array`` frames (read-only, so results do not change) of the first episodes,
-    up to :data:`MAX_VIDEO_FRAMES`, into that file at the control rate. ``policy_options`` go to
-    :func:`policies.make_policy` (e.g. ``{"grasp_source": "planner"}`` for the expert).
+    Episode ``i`` is the job ``EpisodeJob(env_id, seed + i, ...)`` (:func:`dyngrasp.app.jobs.run_episode`);
+    ``overrides`` are nested ``gym.make`` kwargs, ``policy_options`` the policy's options. ``run`` says where the
+    jobs run (:class:`RunOptions`); the records do not depend on it. With ``video``, the first episode's
+    ``rgb_array`` frames go to that file.
 
     Returns a JSON-able dict: ``env``, ``policy``, ``policy_options``, ``episodes``, ``seed``, ``overrides``,
-    the statistics of :func:`dyngrasp.evaluation.summarize` (``success_rate``, ``ci95``,
-    ``time_to_grasp_s``, ``failures``, clutter stats), ``config`` (resolved env config),
-    ``per_episode`` (seed, success, failure, time s, steps, return, clutter counts),
-    ``video`` and ``wall_time_s``.
+    the statistics of :func:`dyngrasp.evaluation.summarize` (``success_rate``, ``ci95``, ``time_to_grasp_s``,
+    ``failures``, clutter stats), ``config`` (resolved env config), ``policy_config`` (the policy's resolved
+    configuration: options, detector backend and checkpoint hash, threads), ``per_episode`` (seed, success,
+    failure, time s, steps, return, clutter counts), ``video`` and ``run`` (executor, workers, wall time,
+    start-up time, episodes run and resumed: the only part that depends on where and when it ran).
     """
     if episodes < 1:
         raise BenchError(f"episodes must be >= 1, got {episodes}")
     from tqdm import tqdm
 
+    run = run or RunOptions()
     overrides = dict(overrides or {})
+    policy_options = dict(policy_options or {})
+    _check_request(env_id, policy_name, policy_options)
     t0 = time.perf_counter()
-    env = make_env(env_id, overrides, render_mode="rgb_array" if video else None)
-    writer: _VideoWriter | None = None
-    per_episode: list[dict[str, Any]] = []
+    jobs = [EpisodeJob(env_id, seed + i, policy_name, policy_options, overrides, run.threads,
+                       video if (video and i == 0) else None) for i in range(episodes)]
+    header = {"env": env_id, "policy": policy_name, "policy_options": policy_options, "overrides": overrides,
+              "threads": run.threads}
+    bar = tqdm(total=episodes, desc=f"{env_id} {policy_name}", unit="ep", disable=not progress,
+               dynamic_ncols=True, file=sys.stderr)
+    count = {"done": 0, "wins": 0}
+
+    def tick(job: EpisodeJob, res: dict[str, Any]) -> None:
+        count["done"] += 1
+        count["wins"] += res["record"]["success"]
+        bar.update(1)
+        bar.set_postfix_str(f"success {count['wins']}/{count['done']} = {100.0 * count['wins'] / count['done']:.0f} %")
+
     try:
-        policy = _make_policy(policy_name, env, seed, policy_options)
-        cfg = env.unwrapped.cfg
-        max_steps = 10 * int(math.ceil(cfg.task.time_limit * cfg.sim.control_hz)) + 100
-        if video:
-            writer = _VideoWriter(video, fps=env.unwrapped.metadata.get("render_fps", cfg.sim.control_hz))
-        bar = tqdm(range(episodes), desc=f"{env_id} {policy_name}", unit="ep", disable=not progress,
-                   dynamic_ncols=True, file=sys.stderr)
-        wins = 0
-        for i in bar:
-            ep_seed = seed + i
-            if hasattr(policy, "seed"):
-                policy.seed(ep_seed)
-            obs, info = env.reset(seed=ep_seed)
-            policy.reset(obs, info)
-            if writer is not None and not writer.full:
-                writer.add(env.render())
-            steps, ret = 0, 0.0
-            while True:
-                obs, reward, terminated, truncated, info = env.step(policy.act(obs, info))
-                steps += 1
-                ret += float(reward)
-                if writer is not None and not writer.full:
-                    writer.add(env.render())
-                if terminated or truncated:
-                    break
-                if steps >= max_steps:
-                    raise RuntimeError(f"{env_id} episode (seed {ep_seed}) did not end in {max_steps} steps")
-            rec = _episode_record(env, ep_seed, info, steps, ret)
-            per_episode.append(rec)
-            wins += rec["success"]
-            bar.set_postfix_str(f"success {wins}/{i + 1} = {100.0 * wins / (i + 1):.0f} %")
-        bar.close()
-        config = cfg.to_dict()
+        results, info = run_jobs(run_episode, jobs, key=lambda j: str(j.seed), executor=run.executor,
+                                 workers=run.workers, address=run.address, stream=run.stream, header=header,
+                                 resume=run.resume, on_result=tick)
+    except (JobError, ExecutorError, WorkerDied) as e:
+        raise BenchError(str(e)) from None
     finally:
-        if writer is not None:
-            writer.close()
-        env.close()
+        bar.close()
+    per_episode = [r["record"] for r in results]
     result: dict[str, Any] = {
         "env": env_id,
         "policy": policy_name,
-        "policy_options": dict(policy_options or {}),
+        "policy_options": policy_options,
         "episodes": episodes,
         "seed": seed,
         "overrides": overrides,
@@ -332,7 +257,10 @@ def run_episodes(
     stats = summarize(per_episode)
     stats.pop("episodes")
     result.update(stats)
-    result.update(config=config, per_episode=per_episode, video=video, wall_time_s=time.perf_counter() - t0)
+    result.update(config=_same([r["env_config"] for r in results], "env configuration"),
+                  policy_config=_same([r["policy_config"] for r in results], "policy configuration"),
+                  per_episode=per_episode, video=video)
+    result["run"] = {**asdict(info), "wall_time_s": time.perf_counter() - t0}
     return result
 
 
@@ -346,16 +274,20 @@ def run_sweep(
     overrides: dict[str, Any] | None = None,
     progress: bool = True,
     policy_options: dict[str, Any] | None = None,
+    run: RunOptions | None = None,
 ) -> list[dict[str, Any]]:
     """One :func:`run_episodes` per value of the dotted config key ``param`` (same seeds for every value).
+    With a ``run.stream``, each value streams to its own file (``<stream>.<index>.jsonl``).
 
     Returns one row per value: ``{"param", "value", **result}``.
     """
+    run = run or RunOptions()
     rows = []
-    for v in values:
+    for i, v in enumerate(values):
         ov = merge_overrides(overrides or {}, _dotted(param, v))
+        r = replace(run, stream=f"{run.stream}.{i}.jsonl") if run.stream else run
         res = run_episodes(env_id, policy, episodes, seed, ov, video=None, progress=progress,
-                           policy_options=policy_options)
+                           policy_options=policy_options, run=r)
         rows.append({"param": param, "value": v, **res})
     return rows
 

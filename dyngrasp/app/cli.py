@@ -20,8 +20,10 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+from ..executors import EXECUTORS
 from .bench import (
     BenchError,
+    RunOptions,
     parse_overrides,
     parse_policy_options,
     parse_values,
@@ -29,9 +31,9 @@ from .bench import (
     run_episodes,
     run_sweep,
 )
-from .evaluation.ap import DETECTORS
+from .io import write_json
 
-__all__ = ["main", "format_report", "format_sweep", "format_ap"]
+__all__ = ["main", "format_report", "format_sweep"]
 
 
 def _pct(x: float | None) -> str:
@@ -51,7 +53,7 @@ def format_report(res: dict[str, Any]) -> str:
     n, k = res["episodes"], res["successes"]
     lines = [
         f"{res['env']}  policy={res['policy']}  episodes={n}  seeds {res['seed']}..{res['seed'] + n - 1}"
-        f"  ({res['wall_time_s']:.1f} s wall)",
+        f"  ({res['run']['wall_time_s']:.1f} s wall)",
     ]
     if res.get("policy_options"):
         lines.append(f"policy options {json.dumps(res['policy_options'])}")
@@ -81,7 +83,25 @@ def format_report(res: dict[str, Any]) -> str:
                          f"{sum(knocked) / len(knocked):.2f} knocked off (mean)")
     if res.get("video"):
         lines.append(f"video          {res['video']}")
+    lines.append(format_run(res["run"]))
     return "\n".join(lines)
+
+
+def format_run(run: dict[str, Any]) -> str:
+    """One line on where a run ran: executor, workers, start-up time and episodes per hour after it."""
+    rate = run["ran"] / run["run_s"] * 3600.0 if run["run_s"] > 0 and run["ran"] else None
+    where = run["executor"] + (f" x{run['workers']}" if run["executor"] != "serial" else "")
+    if run.get("address"):
+        where += f" at {run['address']}"
+    parts = [f"run            {where}: {run['ran']} episodes run"]
+    if run["resumed"]:
+        parts.append(f", {run['resumed']} resumed from the stream")
+    parts.append(f"; start-up {run['startup_s']:.1f} s, then {run['run_s']:.1f} s")
+    if rate is not None:
+        parts.append(f" ({rate:.0f} episodes/h)")
+    if run.get("retried"):
+        parts.append(f"; retried after a worker died: {', '.join(run['retried'])}")
+    return "".join(parts)
 
 
 def format_sweep(rows: Sequence[dict[str, Any]], param: str) -> str:
@@ -109,15 +129,38 @@ def _positive_int(text: str) -> int:
 
 def _common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--env", required=True, help="env id, e.g. ConveyorGrasp-v0")
-    p.add_argument("--policy", default="expert", help="expert | random | idle (default expert)")
+    p.add_argument("--policy", default="expert", help="expert | closed_loop | random | idle (default expert)")
     p.add_argument("--policy-arg", dest="policy_options", action="append", default=[], metavar="NAME=VALUE",
                    help="policy option with a YAML value, repeatable: --policy-arg grasp_source=planner "
-                        "(expert: grasp_source=oracle|planner, max_tilt_deg)")
+                        "(the fields of policies.options: expert: grasp_source=oracle|planner, max_tilt_deg; "
+                        "closed_loop: detector=rngnet|heuristic|cgn|random, detector_options={...}, ...)")
     p.add_argument("--episodes", type=_positive_int, default=10, help="episodes (per value for sweep)")
     p.add_argument("--seed", type=int, default=0, help="episode i is reset with seed + i")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                    help="config override with a YAML value, repeatable: --set conveyor.speed=0.1")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    add_executor_args(p)
+
+
+def add_executor_args(p: argparse.ArgumentParser) -> None:
+    """``--executor``, ``--workers``, ``--address``, ``--threads`` and ``--resume`` (bench, sweep, eval-ap)."""
+    p.add_argument("--executor", default="serial", choices=list(EXECUTORS),
+                   help="where the jobs run: serial (this process, default), process (a pool of worker processes) "
+                        "or ray (a local Ray cluster, or the one at --address; pip install 'dyngrasp[ray]')")
+    p.add_argument("--workers", type=_positive_int, default=1, help="worker processes (process, ray; default 1)")
+    p.add_argument("--address", default=None, help="ray: join the cluster at this address (default: start one)")
+    p.add_argument("--threads", type=_positive_int, default=1,
+                   help="torch threads per worker (default 1); pinned so that records do not depend on it")
+    p.add_argument("--resume", action="store_true",
+                   help="skip the jobs already in the stream next to --out (OUT.jsonl) and keep their records")
+
+
+def _run_options(args: argparse.Namespace) -> RunOptions:
+    out = getattr(args, "out", None)
+    if args.resume and not out:
+        raise BenchError("--resume needs --out: the records stream to OUT.jsonl as jobs finish")
+    stream = str(Path(out).with_suffix(".jsonl")) if out else None
+    return RunOptions(args.executor, args.workers, args.address, args.threads, stream, args.resume)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -143,56 +186,23 @@ def build_parser() -> argparse.ArgumentParser:
     lbb.add_argument("--cache-dir", default=None, help="labels folder (default $DYNGRASP_CACHE/labels or user cache)")
     lbb.add_argument("--workers", type=_positive_int, default=2, help="worker processes (default 2)")
     lbb.add_argument("--no-progress", action="store_true", help="no progress bar")
-    ap = sub.add_parser("eval-ap", help="GraspNet-style AP of a grasp detector on the cached RGB-D test scenes")
-    ap.add_argument("--detector", required=True, choices=list(DETECTORS), help="detector")
-    ap.add_argument("--split", default="seen", choices=["seen", "similar", "novel", "all", "val"],
-                    help="test split, or val: seen-object validation scenes for tuning (not test scenes)")
-    ap.add_argument("--scenes", type=_positive_int, default=30, help="scenes per split (default 30, 4 views each)")
-    ap.add_argument("--seed", type=int, default=0, help="detector seed (random, heuristic)")
-    ap.add_argument("--out", help="write the result (JSON) here")
-    ap.add_argument("--no-progress", action="store_true", help="no progress bar")
-    ap.add_argument("--checkpoint", default=None,
-                    help="rngnet: model.pt or a shipped name, panda (default), panda-fast or panda-fast-64")
-    ap.add_argument("--patch-size", type=_positive_int, default=None, help="rngnet: S (default: the checkpoint's)")
-    ap.add_argument("--num-centers", type=_positive_int, default=None, help="rngnet: patches per frame (default 48)")
-    ap.add_argument("--top-k", type=_positive_int, default=None, help="rngnet: anchor cells per patch (default 10)")
-    ap.add_argument("--grasp-depth", type=float, default=None,
-                    help="rngnet: fingertip depth beyond the grasp point (m; default: the detector's)")
-    ap.add_argument("--backend", default=None,
-                    help="rngnet: auto (default) | eager | channels-last | bf16 | torchscript | "
-                         "torchscript-bf16 | onnx | onnx-int8")
-    ap.add_argument("--depth-noise", type=float, default=0.0, help="Gaussian depth noise sigma (m) added to the "
-                    "test images (robustness)")
-    ap.add_argument("--sensor", default="ideal", choices=["ideal", "stereo"],
-                    help="the depth the detector sees: ideal (the render, default) or stereo (an active-stereo "
-                         "camera: occlusion shadows, invalid edges, range-dependent noise, dark-surface dropout; "
-                         "dyngrasp.sensor_model)")
-    ap.add_argument("--hand-filter", action="store_true",
-                    help="drop the detector's grasps whose Panda hand hits the observed scene (HandFilter)")
-    ap.add_argument("--protocol", default="panda-hull", choices=["panda-hull", "panda", "graspnet"],
-                    help="how grasps are judged: panda-hull (default; the Panda hand's PyBullet collision hulls and "
-                         "its finger pads), panda (the hand as boxes, flat pads; the default before 2026-12-16) or "
-                         "graspnet (graspnetAPI's evaluation gripper and central-line contacts)")
+    from .eval_ap import add_parser as add_eval_ap
+
+    add_eval_ap(sub, _positive_int)
     from .cli_rngnet import add_parsers
 
     add_parsers(sub, _positive_int)
     return parser
 
 
-def _write_json(path: str, data: Any) -> None:
-    p = Path(path)
-    p.parent.mkdir(parents=True, exist_ok=True)
-    p.write_text(json.dumps(data, indent=2) + "\n")
-
-
 def _bench(args: argparse.Namespace) -> int:
     overrides = parse_overrides(args.overrides)
     options = parse_policy_options(args.policy_options)
     res = run_episodes(args.env, args.policy, args.episodes, args.seed, overrides, video=args.video,
-                       progress=not args.no_progress, policy_options=options)
+                       progress=not args.no_progress, policy_options=options, run=_run_options(args))
     print(format_report(res))
     if args.out:
-        _write_json(args.out, res)
+        write_json(args.out, res)
         print(f"wrote {args.out}")
     return 0
 
@@ -202,13 +212,13 @@ def _sweep(args: argparse.Namespace) -> int:
     values = parse_values(args.values)
     options = parse_policy_options(args.policy_options)
     rows = run_sweep(args.env, args.policy, args.param, values, args.episodes, args.seed, overrides,
-                     progress=not args.no_progress, policy_options=options)
+                     progress=not args.no_progress, policy_options=options, run=_run_options(args))
     print(format_sweep(rows, args.param))
     plot = args.plot or f"sweep_{re.sub(r'[^A-Za-z0-9_.-]', '_', args.param)}.png"
     plot_sweep(rows, args.param, plot)
     print(f"wrote {plot}")
     if args.out:
-        _write_json(args.out, {
+        write_json(args.out, {
             "env": args.env, "policy": args.policy, "policy_options": options, "param": args.param, "values": values,
             "episodes": args.episodes, "seed": args.seed, "overrides": overrides, "rows": rows,
         })
@@ -217,7 +227,7 @@ def _sweep(args: argparse.Namespace) -> int:
 
 
 def _labels(args: argparse.Namespace) -> int:
-    from .labels.build import build_labels, gripper_with_width
+    from ..labels.build import build_labels, gripper_with_width
 
     if args.gripper_width is not None and not 0.0 < args.gripper_width <= 0.3:
         raise BenchError(f"--gripper-width must be in (0, 0.3] m, got {args.gripper_width}")
@@ -236,57 +246,6 @@ def _labels(args: argparse.Namespace) -> int:
     return 1 if res["errors"] else 0
 
 
-def format_ap(res: dict[str, Any]) -> str:
-    """Table of an :func:`dyngrasp.evaluation.ap.eval_split` result (AP in percent), one row per split."""
-    head = f"{'detector':<16} {'split':<8} {'scenes':>6} {'images':>6} {'AP':>6} {'AP0.8':>6} {'AP0.4':>6}"
-    lines = [head, "-" * len(head)]
-    rows = list(res.get("per_split", [])) if res["split"] == "all" else []
-    for r in rows + [res]:
-        lines.append(f"{res['detector']:<16} {r['split']:<8} {r['scenes']:>6} {r['images']:>6} {r['AP']:>6.2f} "
-                     f"{r['AP0.8']:>6.2f} {r['AP0.4']:>6.2f}")
-    lines.append(f"protocol {res.get('protocol', 'panda')}; wall time {res['wall_time_s']:.1f} s "
-                 f"(detector {res['detect_time_s']:.1f} s)")
-    return "\n".join(lines)
-
-
-def _eval_ap(args: argparse.Namespace) -> int:
-    import time
-
-    from .bench import _stdout_to_stderr
-    from .evaluation.ap import eval_split, make_detector
-
-    t0 = time.perf_counter()
-    with _stdout_to_stderr():  # PyBullet's banner
-        opts = {k: v for k, v in (("checkpoint", args.checkpoint), ("patch_size", args.patch_size),
-                                  ("backend", args.backend), ("num_centers", args.num_centers),
-                                  ("top_k", args.top_k), ("grasp_depth", args.grasp_depth)) if v is not None}
-        if opts and args.detector != "rngnet":
-            raise BenchError(f"--{next(iter(opts)).replace('_', '-')} applies to --detector rngnet only")
-        if args.depth_noise < 0:
-            raise BenchError(f"--depth-noise must be >= 0, got {args.depth_noise}")
-        det = make_detector(args.detector, seed=args.seed, options=opts)
-        if args.hand_filter:
-            from .detection.hand_filter import HandFilter
-
-            det = HandFilter(det)
-        res = eval_split(det, args.split, scenes=args.scenes, progress=not args.no_progress,
-                         depth_noise=args.depth_noise, protocol=args.protocol, sensor=args.sensor)
-    res["detector"] = args.detector + ("+hand" if args.hand_filter else "")
-    if args.split == "all":
-        res["per_split"] = []
-        for sp in ("seen", "similar", "novel"):
-            rows = [r for r in res["per_scene"] if r["split"] == sp]
-            imgs = sum(r["images"] for r in rows)
-            mean = {k: sum(r[k] * r["images"] for r in rows) / max(imgs, 1) for k in ("AP", "AP0.8", "AP0.4")}
-            res["per_split"].append({"split": sp, "scenes": len(rows), "images": imgs, **mean})
-    res["wall_time_s"] = time.perf_counter() - t0
-    print(format_ap(res))
-    if args.out:
-        _write_json(args.out, res)
-        print(f"wrote {args.out}")
-    return 0
-
-
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of ``dyngrasp``; returns the exit code (2 for user errors)."""
     args = build_parser().parse_args(argv)
@@ -294,7 +253,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         from .cli_rngnet import COMMANDS, UserError
 
         try:
-            cmds = {"bench": _bench, "sweep": _sweep, "labels": _labels, "eval-ap": _eval_ap, **COMMANDS}
+            from .eval_ap import eval_ap_command
+
+            cmds = {"bench": _bench, "sweep": _sweep, "labels": _labels, "eval-ap": eval_ap_command, **COMMANDS}
             return cmds[args.command](args)
         except UserError as e:
             raise BenchError(str(e)) from None

@@ -1,0 +1,113 @@
+"""``dyngrasp eval-ap``: the GraspNet-style AP of a detector on the cached RGB-D test scenes (the runner of
+:mod:`dyngrasp.evaluation`, wired to the scenes of :mod:`envs.datasets`).
+
+    dyngrasp eval-ap --detector rngnet --split all --scenes 30 --out out/ap.json
+"""
+
+from __future__ import annotations
+
+import argparse
+from typing import Any
+
+from ..detection.registry import DETECTORS, detector_config, make_detector
+from ..registry import OptionError
+from .bench import BenchError, parse_policy_options
+from .io import stdout_to_stderr, write_json
+
+__all__ = ["add_parser", "eval_ap_command", "format_ap"]
+
+
+def add_parser(sub: Any, _positive_int: Any) -> None:
+    """Register ``eval-ap`` on the main parser's sub-parsers."""
+    ap = sub.add_parser("eval-ap", help="GraspNet-style AP of a grasp detector on the cached RGB-D test scenes")
+    ap.add_argument("--detector", required=True, choices=list(DETECTORS), help="detector")
+    ap.add_argument("--split", default="seen", choices=["seen", "similar", "novel", "all", "val"],
+                    help="test split, or val: seen-object validation scenes for tuning (not test scenes)")
+    ap.add_argument("--scenes", type=_positive_int, default=30, help="scenes per split (default 30, 4 views each)")
+    ap.add_argument("--seed", type=int, default=0, help="detector seed (random, heuristic)")
+    ap.add_argument("--out", help="write the result (JSON) here")
+    ap.add_argument("--no-progress", action="store_true", help="no progress bar")
+    ap.add_argument("--detector-arg", dest="detector_options", action="append", default=[], metavar="NAME=VALUE",
+                    help="detector option with a YAML value, repeatable (the options of dyngrasp.detection.registry, "
+                         "e.g. --detector-arg denoise=off); the flags below are short forms of rngnet's")
+    ap.add_argument("--checkpoint", default=None,
+                    help="rngnet: model.pt or a shipped name, panda (default), panda-fast or panda-fast-64")
+    ap.add_argument("--patch-size", type=_positive_int, default=None, help="rngnet: S (default: the checkpoint's)")
+    ap.add_argument("--num-centers", type=_positive_int, default=None, help="rngnet: patches per frame (default 48)")
+    ap.add_argument("--top-k", type=_positive_int, default=None, help="rngnet: anchor cells per patch (default 10)")
+    ap.add_argument("--grasp-depth", type=float, default=None,
+                    help="rngnet: fingertip depth beyond the grasp point (m; default: the detector's)")
+    ap.add_argument("--backend", default=None,
+                    help="rngnet: auto (default) | eager | channels-last | bf16 | torchscript | "
+                         "torchscript-bf16 | onnx | onnx-int8")
+    ap.add_argument("--depth-noise", type=float, default=0.0, help="Gaussian depth noise sigma (m) added to the "
+                    "test images (robustness)")
+    ap.add_argument("--sensor", default="ideal", choices=["ideal", "stereo"],
+                    help="the depth the detector sees: ideal (the render, default) or stereo (an active-stereo "
+                         "camera: occlusion shadows, invalid edges, range-dependent noise, dark-surface dropout; "
+                         "dyngrasp.sensor_model)")
+    ap.add_argument("--hand-filter", action="store_true",
+                    help="drop the detector's grasps whose Panda hand hits the observed scene (HandFilter)")
+    ap.add_argument("--protocol", default="panda-hull", choices=["panda-hull", "panda", "graspnet"],
+                    help="how grasps are judged: panda-hull (default; the Panda hand's PyBullet collision hulls and "
+                         "its finger pads), panda (the hand as boxes, flat pads; the default before 2026-12-16) or "
+                         "graspnet (graspnetAPI's evaluation gripper and central-line contacts)")
+
+
+def format_ap(res: dict[str, Any]) -> str:
+    """Table of an :func:`dyngrasp.evaluation.ap.eval_split` result (AP in percent), one row per split."""
+    head = f"{'detector':<16} {'split':<8} {'scenes':>6} {'images':>6} {'AP':>6} {'AP0.8':>6} {'AP0.4':>6}"
+    lines = [head, "-" * len(head)]
+    rows = list(res.get("per_split", [])) if res["split"] == "all" else []
+    for r in rows + [res]:
+        lines.append(f"{res['detector']:<16} {r['split']:<8} {r['scenes']:>6} {r['images']:>6} {r['AP']:>6.2f} "
+                     f"{r['AP0.8']:>6.2f} {r['AP0.4']:>6.2f}")
+    lines.append(f"protocol {res.get('protocol', 'panda')}; wall time {res['wall_time_s']:.1f} s "
+                 f"(detector {res['detect_time_s']:.1f} s)")
+    return "\n".join(lines)
+
+
+def eval_ap_command(args: argparse.Namespace) -> int:
+    import time
+
+    from ..evaluation.ap import eval_split
+
+    t0 = time.perf_counter()
+    with stdout_to_stderr():  # PyBullet's banner
+        opts = parse_policy_options(args.detector_options)
+        for k, v in (("checkpoint", args.checkpoint), ("patch_size", args.patch_size), ("backend", args.backend),
+                     ("num_centers", args.num_centers), ("top_k", args.top_k), ("grasp_depth", args.grasp_depth)):
+            if v is not None:
+                if k in opts:
+                    raise BenchError(f"{k} is given both as --{k.replace('_', '-')} and as --detector-arg")
+                opts[k] = v
+        if args.depth_noise < 0:
+            raise BenchError(f"--depth-noise must be >= 0, got {args.depth_noise}")
+        try:
+            det = make_detector(args.detector, opts, seed=args.seed)
+        except OptionError as e:
+            raise BenchError(str(e)) from None
+        config = detector_config(args.detector, det, opts)
+        if args.hand_filter:
+            from ..detection.hand_filter import HandFilter
+
+            det = HandFilter(det)
+        res = eval_split(det, args.split, scenes=args.scenes, progress=not args.no_progress,
+                         depth_noise=args.depth_noise, protocol=args.protocol, sensor=args.sensor)
+    res["detector"] = args.detector + ("+hand" if args.hand_filter else "")
+    res["detector_config"] = {**config, "hand_filter": bool(args.hand_filter)}
+    if args.split == "all":
+        res["per_split"] = []
+        for sp in ("seen", "similar", "novel"):
+            rows = [r for r in res["per_scene"] if r["split"] == sp]
+            imgs = sum(r["images"] for r in rows)
+            mean = {k: sum(r[k] * r["images"] for r in rows) / max(imgs, 1) for k in ("AP", "AP0.8", "AP0.4")}
+            res["per_split"].append({"split": sp, "scenes": len(rows), "images": imgs, **mean})
+    res["wall_time_s"] = time.perf_counter() - t0
+    print(format_ap(res))
+    if args.out:
+        write_json(args.out, res)
+        print(f"wrote {args.out}")
+    return 0
+
+

@@ -1,0 +1,188 @@
+"""Episodes as jobs: an :class:`EpisodeJob` names everything an episode depends on (scene, configuration, policy,
+seed, compute threads), and :func:`run_episode` runs it anywhere (this process, a worker process, a Ray worker)
+and returns its record.
+
+An episode's record depends only on its job: the env is reset with the job's seed, a seeded policy is reseeded
+with it, torch's thread count is pinned to the job's ``threads``, and nothing reads the wall clock. Each worker
+keeps the env and policy of its last job specification and reuses them for the next job with the same one
+(env resets are deterministic), so a worker builds them once per run.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+from .io import stdout_to_stderr
+
+__all__ = ["EpisodeJob", "run_episode", "make_env", "JobError", "MAX_VIDEO_FRAMES", "CLUTTER_KEYS",
+           "pin_threads"]
+
+MAX_VIDEO_FRAMES = 600
+CLUTTER_KEYS = ("attempts", "successful_attempts", "num_objects", "remaining", "knocked_off_count")
+
+
+class JobError(ValueError):
+    """A bad job: unknown env, policy or option, or a bad configuration override."""
+
+
+@dataclass(frozen=True)
+class EpisodeJob:
+    """One episode: ``gym.make(env_id, **overrides)``, ``reset(seed=seed)``, ``policy`` with ``policy_options``
+    until the episode ends. ``threads``: torch's thread count in the worker. ``video``: write the episode's
+    ``rgb_array`` frames (at most :data:`MAX_VIDEO_FRAMES`) to this file; rendering does not change the
+    episode."""
+
+    env_id: str
+    seed: int
+    policy: str = "expert"
+    policy_options: dict[str, Any] = field(default_factory=dict)
+    overrides: dict[str, Any] = field(default_factory=dict)
+    threads: int = 1
+    video: str | None = None
+
+    def spec(self) -> str:
+        """What the worker's env and policy depend on (everything but the seed and the video), as text."""
+        d = asdict(self)
+        d.pop("seed")
+        d["render"] = d.pop("video") is not None
+        return json.dumps(d, sort_keys=True, default=str)
+
+
+def pin_threads(n: int) -> None:
+    """Pin torch's intra-op thread count (and so ONNX Runtime's, which follows it) for this process."""
+    import torch
+
+    if torch.get_num_threads() != n:
+        torch.set_num_threads(n)
+
+
+def make_env(env_id: str, overrides: dict[str, Any] | None = None, render_mode: str | None = None) -> Any:
+    """``gym.make(env_id, render_mode=..., **overrides)``; unknown ids and bad configuration raise
+    :class:`JobError`."""
+    import gymnasium as gym
+
+    import envs
+
+    if env_id not in envs.ENV_IDS:
+        raise JobError(f"unknown env {env_id!r}; valid envs: {', '.join(envs.ENV_IDS)}")
+    if overrides and "render_mode" in overrides:
+        raise JobError("render_mode cannot be overridden here (use --video for rgb_array frames)")
+    try:
+        with stdout_to_stderr():
+            return gym.make(env_id, render_mode=render_mode, **(overrides or {}))
+    except envs.ConfigError as e:
+        raise JobError(f"bad configuration for {env_id}: {e}") from None
+
+
+class _Worker:
+    """The env and policy of the last job specification this process ran."""
+
+    spec: str | None = None
+    env: Any = None
+    policy: Any = None
+    policy_config: dict[str, Any] = {}
+
+    @classmethod
+    def get(cls, job: EpisodeJob) -> tuple[Any, Any, dict[str, Any]]:
+        spec = job.spec()
+        if spec != cls.spec:
+            cls.close()
+            import policies
+            from dyngrasp.registry import OptionError, resolved_config
+
+            pin_threads(job.threads)
+            env = make_env(job.env_id, job.overrides, render_mode="rgb_array" if job.video else None)
+            try:
+                opts = policies.POLICIES.options(job.policy, job.policy_options)
+                policy = policies.make_policy(job.policy, env, seed=job.seed, options=opts)
+            except OptionError as e:
+                env.close()
+                raise JobError(str(e)) from None
+            pin_threads(job.threads)  # a detector may have set its own count
+            cls.spec, cls.env, cls.policy = spec, env, policy
+            cls.policy_config = {**resolved_config(job.policy, opts, policy), "threads": job.threads}
+        return cls.env, cls.policy, cls.policy_config
+
+    @classmethod
+    def close(cls) -> None:
+        if cls.env is not None:
+            cls.env.close()
+        cls.spec, cls.env, cls.policy, cls.policy_config = None, None, None, {}
+
+
+def _plain(v: Any) -> Any:
+    """numpy scalars -> Python scalars."""
+    return v.item() if hasattr(v, "item") and getattr(v, "ndim", 1) == 0 else v
+
+
+def episode_record(seed: int, info: dict, steps: int, ret: float) -> dict[str, Any]:
+    """The record of an ended episode: seed, success, failure, sim time (s), steps, return and, in clutter,
+    the attempt counts (:data:`CLUTTER_KEYS`)."""
+    rec: dict[str, Any] = {
+        "seed": int(seed),
+        "success": bool(info.get("success", False)),
+        "failure": str(info.get("failure", "") or ""),
+        "time": float(info.get("time", math.nan)),
+        "steps": int(steps),
+        "return": float(ret),
+    }
+    if "attempts" in info:
+        for k in CLUTTER_KEYS:
+            v = info.get(k)
+            if isinstance(_plain(v), (int, float)) and not isinstance(v, bool):
+                rec[k] = int(_plain(v))
+    return rec
+
+
+class _Video:
+    def __init__(self, path: str, fps: float) -> None:
+        import imageio.v2 as imageio
+
+        Path(path).parent.mkdir(parents=True, exist_ok=True)
+        self.frames = 0
+        if Path(path).suffix.lower() in (".mp4", ".mov", ".mkv", ".avi"):
+            self.writer = imageio.get_writer(path, fps=fps, macro_block_size=8, quality=7)
+        else:
+            self.writer = imageio.get_writer(path, fps=fps)
+
+    def add(self, frame: Any) -> None:
+        if frame is not None and self.frames < MAX_VIDEO_FRAMES:
+            self.writer.append_data(frame)
+            self.frames += 1
+
+
+def run_episode(job: EpisodeJob) -> dict[str, Any]:
+    """Run one episode; returns ``{"record": episode_record(...), "env_config": the resolved env config,
+    "policy_config": the policy's resolved configuration}`` (all JSON-able)."""
+    env, policy, policy_config = _Worker.get(job)
+    u = env.unwrapped
+    cfg = u.cfg
+    max_steps = 10 * int(math.ceil(cfg.task.time_limit * cfg.sim.control_hz)) + 100
+    if hasattr(policy, "seed"):
+        policy.seed(job.seed)
+    obs, info = env.reset(seed=job.seed)
+    policy.reset(obs, info)
+    video = _Video(job.video, u.metadata.get("render_fps", cfg.sim.control_hz)) if job.video else None
+    try:
+        if video is not None:
+            video.add(env.render())
+        steps, ret = 0, 0.0
+        while True:
+            obs, reward, terminated, truncated, info = env.step(policy.act(obs, info))
+            steps += 1
+            ret += float(reward)
+            if video is not None:
+                video.add(env.render())
+            if terminated or truncated:
+                break
+            if steps >= max_steps:
+                raise RuntimeError(f"{job.env_id} episode (seed {job.seed}) did not end in {max_steps} steps")
+    finally:
+        if video is not None:
+            video.writer.close()
+    return {"record": episode_record(job.seed, info, steps, ret), "env_config": cfg.to_dict(),
+            "policy_config": policy_config}
