@@ -54,7 +54,8 @@ def main() -> None:
     a = ap.parse_args()
     from dyngrasp.detection import HandFilter
     from dyngrasp.evaluation.ap import eval_split
-    from dyngrasp.rngnet.detector import OUTPUTS, RNGNetDetector, ort_session
+    from dyngrasp.rngnet.detector import RNGNetDetector
+    from dyngrasp.rngnet.onnx_export import OUTPUTS, ort_session
     from dyngrasp.rngnet.quantize import calibration_frames, quantize_network
 
     rows = []

@@ -6,13 +6,13 @@ import sys
 
 import pytest
 
-from dyngrasp.bench import BenchError, parse_overrides, parse_values, run_episodes
-from dyngrasp.cli import main
+from dyngrasp.app.bench import BenchError, parse_overrides, parse_values, run_episodes
+from dyngrasp.app.cli import main
 
 FAST = ["--set", "obs_mode=state", "--set", "task.time_limit=1.0", "--no-progress"]
 FAST_OV = {"obs_mode": "state", "task": {"time_limit": 1.0}}
 RESULT_KEYS = {"env", "policy", "episodes", "seed", "success_rate", "ci95", "time_to_grasp_s", "failures",
-               "config", "per_episode", "wall_time_s"}
+               "config", "policy_config", "per_episode", "run"}
 
 
 def test_parse_overrides():
@@ -103,7 +103,7 @@ def test_user_errors_exit_2(capsys):
 
 
 def test_module_entry_point_and_lazy_imports():
-    code = ("import sys, dyngrasp.cli, dyngrasp.bench, dyngrasp.evaluation; "
+    code = ("import sys, dyngrasp.app.cli, dyngrasp.app.bench, dyngrasp.evaluation; "
             "bad = [m for m in ('pybullet', 'envs', 'policies', 'matplotlib') if m in sys.modules]; "
             "assert not bad, bad")
     subprocess.run([sys.executable, "-c", code], check=True)

@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 
 import envs  # noqa: F401 - registers the envs
-from dyngrasp.cli import main
-from policies import POLICY_NAMES, POLICY_OPTIONS, make_policy
-from policies.servo import panda_link_frames
+from dyngrasp.app.cli import main
+from dyngrasp.panda import link_frames
+from policies import POLICIES, make_policy
 
 
 class NoPeeking(dict):
@@ -28,19 +28,20 @@ def clutter():
 
 
 def test_registered():
-    assert "closed_loop" in POLICY_NAMES
-    opts = POLICY_OPTIONS["closed_loop"]
-    assert opts["detector"] == "rngnet" and opts["detect_every"] >= 1
+    assert "closed_loop" in POLICIES
+    opts = POLICIES.options("closed_loop")
+    assert opts.detector == "rngnet" and opts.detect_every >= 1
     for key in ("num_centers", "detector_options", "mask", "max_tilt_deg", "fg_height", "workspace_margin"):
-        assert key in opts
+        assert hasattr(opts, key)
 
 
 @pytest.mark.parametrize("options, match", [
     ({"detector": "bogus"}, "unknown detector 'bogus'.*heuristic"),
     ({"detector": "oracle"}, "privileged"),
     ({"detect_every": 0}, "detect_every"),
-    ({"mask": "everything"}, "mask must be one of"),
-    ({"detector": "heuristic", "num_centers": 8}, "num_centers is an option of the rngnet detector"),
+    ({"mask": "everything"}, "mask of policy 'closed_loop' must be one of"),
+    ({"detector": "heuristic", "num_centers": 8}, "unknown option 'num_centers' for detector 'heuristic'"),
+    ({"detector_options": {"checkpoint": 3}}, "checkpoint of detector 'rngnet' must be str or null"),
     ({"no_such_option": 1}, "unknown option 'no_such_option'.*detect_every"),
 ])
 def test_bad_options(clutter, options, match):
@@ -70,7 +71,7 @@ def test_forward_kinematics_matches_the_ee(clutter):
     for _ in range(10):
         obs, *_ = clutter.step(np.array([0.3, -0.3, -0.2, 0.4, 0.2, -0.5, 0.0], np.float32))
     r = obs["robot"]
-    ee = panda_link_frames(r[:7])[-1]
+    ee = link_frames(r[:7])[-1]
     assert np.abs(ee[:3, 3] - r[14:17]).max() < 1e-4
 
 

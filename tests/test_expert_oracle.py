@@ -6,13 +6,13 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 import envs  # noqa: F401 - registers the envs
-from dyngrasp.bench import BenchError, parse_policy_options
-from dyngrasp.cli import main
+from dyngrasp.app.bench import BenchError, parse_policy_options
+from dyngrasp.app.cli import main
 from dyngrasp.grasps import GraspSet
 from dyngrasp.labels.antipodal import MeshCaster
 from dyngrasp.labels.scene_labels import OccupancyGrid, collides
 from dyngrasp.objects import get_object
-from policies import POLICY_OPTIONS, make_policy
+from policies import POLICIES, make_policy
 from dyngrasp.labels.oracle_grasps import SIM_FINGERS
 
 
@@ -43,7 +43,7 @@ def test_oracle_picks_reachable_collision_free_grasp(clutter):
     R_ee = T[:3, :3] @ pol.grasp_R_obj  # EE target: z = approach, y = closing
     approach, closing = R_ee[:, 2], R_ee[:, 1]
     # reachable: within the cone around straight down, fingertips above the table
-    assert np.degrees(np.arccos(-approach[2])) <= POLICY_OPTIONS["expert"]["max_tilt_deg"] + 1e-6
+    assert np.degrees(np.arccos(-approach[2])) <= POLICIES.options("expert").max_tilt_deg + 1e-6
     tips = T[:3, :3] @ pol.grasp_offset + T[:3, 3] + 0.006 * approach
     assert tips[2] > 0.009
     # collision-free: the open fingers at the grasp, in a fresh grid of every object, miss the others and the table
@@ -74,10 +74,12 @@ def test_unknown_options_raise(clutter):
     env = clutter[0]
     with pytest.raises(ValueError, match=r"unknown option 'bogus' for policy 'expert'; valid options: grasp_source"):
         make_policy("expert", env, options={"bogus": 1})
-    with pytest.raises(ValueError, match=r"unknown grasp_source 'magic'; valid: oracle, planner"):
+    with pytest.raises(ValueError, match=r"grasp_source of policy 'expert' must be one of 'oracle', 'planner'"):
         make_policy("expert", env, options={"grasp_source": "magic"})
-    with pytest.raises(ValueError, match=r"max_tilt_deg"):
+    with pytest.raises(ValueError, match=r"max_tilt_deg of policy 'expert' must be float"):
         make_policy("expert", env, options={"max_tilt_deg": "steep"})
+    with pytest.raises(ValueError, match=r"max_tilt_deg of policy 'expert' must be in \[0.0, 60.0\], got 75"):
+        make_policy("expert", env, options={"max_tilt_deg": 75})
     with pytest.raises(ValueError, match=r"for policy 'idle'; valid options: none"):
         make_policy("idle", env, options={"grasp_source": "oracle"})
     assert parse_policy_options(["grasp_source=planner", "max_tilt_deg=15"]) == {

@@ -20,6 +20,7 @@ from ..grasps import GraspSet
 from ..grippers import PANDA, GripperSpec
 from .decode import collision_free, decode
 from .model import CHECKPOINT_FORMAT, ModelConfig, RNGNet
+from .onnx_export import OUTPUTS, FlatRNGNet, export_onnx, ort_session
 from .patches import (
     denoise_depth,
     estimate_depth_noise,
@@ -32,52 +33,10 @@ from .patches import (
 )
 
 __all__ = ["RNGNetDetector", "default_checkpoint", "load_checkpoint", "CheckpointError", "make_forward", "BACKENDS",
-           "export_onnx", "ort_session", "SHIPPED_CHECKPOINTS", "INT8_BY_DEFAULT"]
+           "SHIPPED_CHECKPOINTS", "INT8_BY_DEFAULT"]
 
 CENTER_MODES = ("auto", "uniform", "fps")
 BACKENDS = ("eager", "channels-last", "bf16", "torchscript", "torchscript-bf16", "onnx", "onnx-int8")
-OUTPUTS = ("theta_logits", "theta_offsets", "log_widths", "anchor_logits", "anchor_offsets")
-
-
-class _Flat(torch.nn.Module):
-    """RNGNet with a tuple output (for TorchScript and ONNX export)."""
-
-    def __init__(self, net: RNGNet) -> None:
-        super().__init__()
-        self.net = net
-
-    def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
-        o = self.net(x)
-        return o["theta_logits"], o["theta_offsets"], o["log_widths"], o["anchor_logits"], o["anchor_offsets"]
-
-
-def export_onnx(net: RNGNet, patch_size: int) -> bytes:
-    """The fp32 ONNX model of ``net`` (input ``patches`` (n, 6, S, S), the :data:`OUTPUTS`, dynamic n)."""
-    import io
-    import warnings
-
-    buf = io.BytesIO()
-    with warnings.catch_warnings():  # the gate's shape test is constant for one patch size
-        warnings.simplefilter("ignore")
-        torch.onnx.export(_Flat(net.eval()).eval(), torch.zeros(8, 6, patch_size, patch_size), buf,
-                          input_names=["patches"], output_names=list(OUTPUTS),
-                          dynamic_axes={"patches": {0: "n"}, **{k: {0: "n"} for k in OUTPUTS}}, dynamo=False)
-    return buf.getvalue()
-
-
-def ort_session(model: bytes):
-    """An ONNX Runtime CPU session for ``model`` with torch's thread count, one inter-op thread and no spinning."""
-    import onnxruntime as ort
-
-    opts = ort.SessionOptions()
-    opts.intra_op_num_threads = max(torch.get_num_threads(), 1)
-    opts.inter_op_num_threads = 1
-    # no busy-waiting between runs: spinning workers steal the core that the NumPy stages (and, in the closed
-    # loop, the simulator) need; on the shared 2-core machine S=32 ran 198 -> 134 ms with spinning off
-    opts.add_session_config_entry("session.intra_op.allow_spinning", "0")
-    return ort.InferenceSession(model, opts, providers=["CPUExecutionProvider"])
-
-
 def make_forward(net: RNGNet, backend: str, patch_size: int = 32, make_patches=None):
     """A function patches (N, 6, S, S) -> the decoder's outputs (float32 dict), for one inference backend:
     ``eager`` (fp32), ``channels-last`` (fp32, NHWC), ``bf16`` (channels-last, bfloat16 autocast),
@@ -87,7 +46,7 @@ def make_forward(net: RNGNet, backend: str, patch_size: int = 32, make_patches=N
     if backend not in BACKENDS:
         raise ValueError(f"backend must be one of {', '.join(BACKENDS)}, got {backend!r}")
     net = net.eval()
-    flat = _Flat(net).eval()
+    flat = FlatRNGNet(net).eval()
     example = torch.zeros(8, 6, patch_size, patch_size)
     if backend in ("onnx", "onnx-int8"):
         try:

@@ -94,7 +94,7 @@ def quantize_network(net: torch.nn.Module, patch_size: int, patches: list[np.nda
     )
     from onnxruntime.quantization.shape_inference import quant_pre_process
 
-    from .detector import export_onnx
+    from .onnx_export import export_onnx
 
     if not patches or any(p.ndim != 4 or p.shape[1:] != (6, patch_size, patch_size) for p in patches):
         raise ValueError(f"calibration patches must be a non-empty list of (N, 6, {patch_size}, {patch_size}) arrays")
