@@ -39,7 +39,8 @@ def main() -> int:
     a = p.parse_args()
     from tqdm import tqdm
 
-    from dyngrasp.evaluation.ap import eval_image, scene_frame
+    from dyngrasp.evaluation.ap import eval_image
+    from dyngrasp.evaluation.runner import scene_frame
     from dyngrasp.evaluation.stats import wilson_interval
     from dyngrasp.rngnet import RNGNetDetector
     from envs.datasets import TestSet

@@ -26,7 +26,7 @@ def main() -> int:
     p.add_argument("trials", help="physics_agreement.py --out JSON of a run with --approach 0")
     p.add_argument("--settle", type=float, default=0.0005, help="m; 'settled' trials moved less than this")
     a = p.parse_args()
-    from dyngrasp.evaluation.ap import _scene_geometry, _scene_models, _solids
+    from dyngrasp.evaluation.scene_models import object_models, scene_geometry, scene_solids
     from dyngrasp.geometry import invert_transform
     from dyngrasp.panda_hulls import PANDA_SPAWN_TOLERANCE, hull_collision, hull_penetration
     from envs.datasets import TestSet
@@ -42,14 +42,14 @@ def main() -> int:
         key = (tr["scene"], tr["view"])
         if key not in geos:
             scene = ts[tr["scene"]]
-            models = _scene_models(scene)
-            geos[key] = (_scene_geometry(scene, tr["view"], models), models, scene)
+            models = object_models(scene)
+            geos[key] = (scene_geometry(scene, tr["view"], models), models, scene)
         geo, models, scene = geos[key]
         T = invert_transform(scene["T_world_cam"][tr["view"]])
         t = T[:3, :3] @ np.asarray(tr["t"]) + T[:3, 3]
         R = T[:3, :3] @ np.asarray(tr["R"])
         obj, table = hull_penetration(t[None], R[None], np.array([tr["width"]]), np.array([tr["depth"]]),
-                                      _solids(geo, models), table=geo["table_plane"])
+                                      scene_solids(geo, models), table=geo["table_plane"])
         ours = bool(hull_collision(obj, table)[0])
         pyb = max(tr["trial"]["spawn_penetration"].values()) > PANDA_SPAWN_TOLERANCE
         rows.append((ours, pyb, tr["trial"]["settle_shift"] < a.settle))

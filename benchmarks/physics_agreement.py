@@ -5,7 +5,7 @@
         [--force-limit 20] [--out out.json] [--plot out.png]
 
 1. *Pool*: on the first ``--scenes`` seen test scenes (:class:`envs.datasets.TestSet`, 4 views each),
-   each detector (:func:`dyngrasp.evaluation.ap.make_detector`) predicts grasps per view and
+   each detector (:func:`dyngrasp.detection.registry.make_detector`) predicts grasps per view and
    :func:`dyngrasp.evaluation.ap.eval_image` (``return_details=True``, ``--protocol``) scores the grasps
    it evaluates (after width clip, NMS and the top-50 cut): the smallest force-closure mu of
    {0.2, ..., 1.2}, or -1 for collision, empty or no force closure at 1.2. Grasps repeated across views
@@ -23,7 +23,7 @@
    ``--spawn-penetration`` (2 mm) where it appears (see :mod:`envs.gripper_trial`).
 4. Print per bucket: n, successes, physical success % and the Wilson 95 % interval, the trials held
    after the lift whatever the collision rule (``lifted``) and the failure reasons, also per -1 kind
-   and detector, for every evaluator protocol (:data:`dyngrasp.evaluation.ap.PROTOCOLS`) on the same
+   and detector, for every evaluator protocol (:data:`dyngrasp.evaluation.protocols.PROTOCOLS`) on the same
    trials. Write all trials to ``--out`` (JSON) and a bar plot to ``--plot`` (PNG). ``--rescore
    OLD.json`` re-tabulates earlier trials with the current evaluator instead of running new ones.
 """
@@ -57,7 +57,9 @@ def collect_pool(detectors: list[str], scenes: int, views: int, seed: int, progr
     scored with ``eval_image(..., protocol=protocol)``."""
     from tqdm import tqdm
 
-    from dyngrasp.evaluation.ap import eval_image, make_detector, scene_frame
+    from dyngrasp.detection.registry import make_detector
+    from dyngrasp.evaluation.ap import eval_image
+    from dyngrasp.evaluation.runner import scene_frame
     from envs.datasets import TestSet
 
     ts = TestSet("seen", scenes=scenes, views=views)
@@ -215,7 +217,8 @@ def _kind(mu: float, collision: bool, empty: bool) -> str:
 def add_scores(chosen: list[dict], scenes: int, views: int) -> None:
     """Score the trials' grasps with every protocol of the current evaluator (``grasp_scores``):
     ``mu_<protocol>``, ``bucket_<protocol>``, ``kind_<protocol>``."""
-    from dyngrasp.evaluation.ap import PROTOCOLS, grasp_scores
+    from dyngrasp.evaluation.ap import grasp_scores
+    from dyngrasp.evaluation.protocols import PROTOCOLS
     from dyngrasp.geometry import invert_transform
     from dyngrasp.grasps import GraspSet
     from envs.datasets import TestSet
@@ -368,7 +371,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
 
 def report(out: dict[str, Any], args: argparse.Namespace) -> dict[str, Any]:
     """Print and store the tables of ``out["trials"]`` by every protocol; plot them."""
-    from dyngrasp.evaluation.ap import PROTOCOLS
+    from dyngrasp.evaluation.protocols import PROTOCOLS
 
     chosen, detectors = out["trials"], out["args"]["detectors"]
     a = out["args"]

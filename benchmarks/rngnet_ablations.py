@@ -5,7 +5,7 @@
 
 Every variant trains from scratch with the same seed, steps, batch and patch size (runs in
 ``out/ablations/<variant>``, resumable); the table reports AP / AP0.8 / AP0.4 (percent). A variant is an
-ablation of ``dyngrasp.cli_rngnet.ABLATIONS`` or several joined by '+'. The default list holds the rows of the
+ablation of ``dyngrasp.app.cli_rngnet.ABLATIONS`` or several joined by '+'. The default list holds the rows of the
 paper's two cumulative tables: Normalized Grasp Space (none of Norm / Adapt / Rand, then Norm, Norm + Adapt, all
 three) and input modality (Z, Z + XY, Z + XY + RGB without the gate, then with it).
 """
@@ -44,8 +44,9 @@ def main() -> int:
                    help="train and evaluate in fp32 (ONNX Runtime) instead of bf16: for CPUs without native bf16")
     p.add_argument("--out", default=None)
     a = p.parse_args()
-    from dyngrasp.cli_rngnet import _sampler_for
-    from dyngrasp.evaluation.ap import eval_split
+    from dyngrasp.app.cli_rngnet import _sampler_for
+    from dyngrasp.app.scene_sources import CachedTestScenes
+    from dyngrasp.evaluation.runner import eval_split
     from dyngrasp.rngnet.detector import RNGNetDetector
     from dyngrasp.rngnet.train import TrainConfig, train
 
@@ -63,7 +64,7 @@ def main() -> int:
         det = RNGNetDetector(run / "model.pt", backend="onnx" if a.fp32 else "bf16", num_centers=a.num_centers,
                              top_k=a.top_k, threads=a.threads, grasp_depth=a.grasp_depth)
         for split in splits:
-            res = eval_split(det, split, scenes=a.scenes, progress=False, sensor=a.sensor)
+            res = eval_split(det, split, scenes=a.scenes, source=CachedTestScenes(), progress=False, sensor=a.sensor)
             row = {"variant": v, "seed": a.seed, "split": split, "AP": res["AP"], "AP0.8": res["AP0.8"],
                    "AP0.4": res["AP0.4"], "images": res["images"],
                    "train_minutes": tr["wall_s"] / 60.0, "steps": tr["steps"]}

@@ -52,8 +52,9 @@ def main() -> None:
     ap.add_argument("--variants", nargs="+", default=["onnx", "bf16", *RECIPES])
     ap.add_argument("--out", default=None)
     a = ap.parse_args()
+    from dyngrasp.app.scene_sources import CachedTestScenes
     from dyngrasp.detection import HandFilter
-    from dyngrasp.evaluation.ap import eval_split
+    from dyngrasp.evaluation.runner import eval_split
     from dyngrasp.rngnet.detector import RNGNetDetector
     from dyngrasp.rngnet.onnx_export import OUTPUTS, ort_session
     from dyngrasp.rngnet.quantize import calibration_frames, quantize_network
@@ -76,7 +77,7 @@ def main() -> None:
             det._forward = fwd
         for hand in (False, True):
             timed = _Timed(HandFilter(det) if hand else det, det)
-            r = eval_split(timed, "val", a.scenes, progress=False)
+            r = eval_split(timed, "val", a.scenes, source=CachedTestScenes(), progress=False)
             net_s = timed.network_s
             row = {"variant": var + ("+hand" if hand else ""), "AP": r["AP"], "AP0.8": r["AP0.8"],
                    "AP0.4": r["AP0.4"], "network_ms": 1000 * float(np.median(net_s)), "images": r["images"]}

@@ -34,7 +34,7 @@ def main() -> int:
     p.add_argument("--out", default=None)
     a = p.parse_args()
     from dyngrasp import kernels
-    from dyngrasp.evaluation.ap import scene_frame
+    from dyngrasp.evaluation.runner import scene_frame
     from dyngrasp.rngnet.detector import BACKENDS, RNGNetDetector
     from envs.datasets import TestSet
 

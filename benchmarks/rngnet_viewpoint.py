@@ -44,13 +44,15 @@ def main() -> int:
     p.add_argument("--cache", default="out/viewpoint")
     p.add_argument("--out", default=None)
     a = p.parse_args()
-    from dyngrasp.evaluation.ap import eval_scene, make_detector, summarize_accuracy
+    from dyngrasp.detection.registry import make_detector
+    from dyngrasp.evaluation.ap import summarize_accuracy
+    from dyngrasp.evaluation.runner import eval_scene
     from envs.datasets import _from_npz, render_clutter_scene, scene_seed
 
     opts = {"num_centers": a.num_centers, "top_k": a.top_k} if a.detector == "rngnet" else {}
     if a.checkpoint and a.detector == "rngnet":
         opts["checkpoint"] = a.checkpoint
-    det = make_detector(a.detector, options=opts)
+    det = make_detector(a.detector, opts)
     rows = []
     for dist in (float(x) for x in a.distances.split(",")):
         accs = []

@@ -1,7 +1,8 @@
-"""SE(3) helpers and camera geometry.
+"""SE(3) helpers, camera poses and intrinsics, and the RGB-D frame.
 
 Conventions: metres and radians; quaternions are (x, y, z, w) like PyBullet and
-scipy; the camera frame is OpenCV-style (x right, y down, z forward).
+scipy; the camera frame is OpenCV-style (x right, y down, z forward). Pixels are lifted and
+projected by :mod:`dyngrasp.pointcloud`, which states the pixel convention.
 """
 
 from __future__ import annotations
@@ -11,6 +12,8 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from . import pointcloud
+
 __all__ = [
     "RGBDFrame",
     "pose_to_matrix",
@@ -18,8 +21,6 @@ __all__ = [
     "invert_transform",
     "transform_points",
     "intrinsics_from_fov",
-    "deproject",
-    "project",
     "look_at",
 ]
 
@@ -82,28 +83,6 @@ def look_at(eye: np.ndarray, target: np.ndarray, up: np.ndarray = (0.0, 0.0, 1.0
     return T
 
 
-def deproject(depth: np.ndarray, K: np.ndarray, mask: np.ndarray | None = None) -> np.ndarray:
-    """Camera-frame points (N, 3) of the valid pixels (depth > 0, finite) of a depth image (m)."""
-    depth = np.asarray(depth)
-    valid = np.isfinite(depth) & (depth > 0)
-    if mask is not None:
-        valid &= np.asarray(mask, dtype=bool)
-    v, u = np.nonzero(valid)
-    z = depth[v, u].astype(float)
-    x = (u + 0.5 - K[0, 2]) * z / K[0, 0]
-    y = (v + 0.5 - K[1, 2]) * z / K[1, 1]
-    return np.stack([x, y, z], axis=1)
-
-
-def project(points_cam: np.ndarray, K: np.ndarray) -> np.ndarray:
-    """Pixel coordinates (N, 2) (u, v, continuous, pixel centres at +0.5) of camera-frame points."""
-    p = np.asarray(points_cam, dtype=float)
-    z = np.where(np.abs(p[:, 2]) < 1e-9, 1e-9, p[:, 2])
-    u = K[0, 0] * p[:, 0] / z + K[0, 2]
-    v = K[1, 1] * p[:, 1] / z + K[1, 2]
-    return np.stack([u, v], axis=1)
-
-
 @dataclass
 class RGBDFrame:
     """One camera frame.
@@ -144,7 +123,7 @@ class RGBDFrame:
 
     def points_camera(self, mask: np.ndarray | None = None) -> np.ndarray:
         """Valid pixels as camera-frame points (N, 3), metres."""
-        return deproject(self.depth, self.K, mask)
+        return pointcloud.deproject(self.depth, self.K, mask)
 
     def points_world(self, mask: np.ndarray | None = None) -> np.ndarray:
         """Valid pixels as world-frame points (N, 3), metres."""

@@ -1,172 +1,124 @@
-"""Compiled loops (Numba) of the detector's CPU stages: the voxel cloud of a depth image, farthest-point
-sampling, RANSAC plane scoring, the gripper point-box test and grasp NMS.
+"""Compiled loops (Numba) of the detector's CPU stages: farthest-point sampling, the gripper point-box test and
+grasp NMS, and :class:`LoopSet`, the one way a module of dyngrasp compiles its loops (:mod:`dyngrasp.pointcloud`
+compiles its voxel filter and plane scoring with it).
 
 Each kernel gives the answer of a NumPy function elsewhere in the package (named in its docstring, and held
 equal to it by ``tests/test_kernels.py``); the NumPy function stays the reference and is what runs when Numba
 is not installed (``pip install dyngrasp[speed]`` brings it). Units: metres; points in the camera frame.
 
 ``ENABLED`` is True when Numba is installed and ``DYNGRASP_KERNELS`` is not ``0``; set that variable to 0 to run the
-NumPy reference paths (for comparison or debugging). The first call of each kernel compiles it (a few seconds),
-cached on disk next to this file after that.
+NumPy reference paths (for comparison or debugging). The first use of a module's kernels compiles them (a few
+seconds), cached on disk after that (Numba's cache: ``__pycache__`` beside the module, or ``NUMBA_CACHE_DIR``).
+Compiling and loading the cache happen under a thread lock and an exclusive ``flock`` on
+``dyngrasp-numba.lock`` in that cache folder, so threads and worker processes that start together never read a
+cache file another one is still writing: the first compiles, the others wait and load its files.
 """
 
 from __future__ import annotations
 
+import contextlib
 import importlib.util
 import os
+import tempfile
 import threading
+from collections.abc import Callable, Iterator
+from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 CELL = 0.5  # box_free_kernel's grid cell side over the largest bounding-ball radius (measured: 0.25-0.5 best)
 ENABLED = importlib.util.find_spec("numba") is not None and os.environ.get("DYNGRASP_KERNELS", "1") != "0"
 
-__all__ = ["ENABLED", "voxel_cloud", "fps_indices", "plane_counts", "box_free_kernel", "nms_kernel"]
+__all__ = ["ENABLED", "LoopSet", "cache_lock", "fps_indices", "box_free_kernel", "nms_kernel"]
 
-_COMPILED = False
-_LOCK = threading.Lock()
-_LOOPS = ("_insert", "_cell_coords", "_voxel_slots", "_fps", "_plane_counts", "_box_free", "_nms")
+_THREAD_LOCK = threading.RLock()
+LOCK_NAME = "dyngrasp-numba.lock"
 
 
-def _ready() -> None:
-    """Turn the loops below into Numba functions on first use (numba is imported only then: importing dyngrasp
-    stays light). Compiled code is cached on disk, so later processes only load it."""
-    global _COMPILED
-    if _COMPILED:
-        return
-    with _LOCK:
-        if _COMPILED:
+def _cache_dir(source: str) -> Path:
+    """The folder Numba caches the loops of ``source`` in: ``NUMBA_CACHE_DIR`` when set, else ``__pycache__``
+    beside the file when it can be written, else a folder in the temporary directory."""
+    env = os.environ.get("NUMBA_CACHE_DIR")
+    if env:
+        return Path(env)
+    here = Path(source).resolve().parent / "__pycache__"
+    try:
+        here.mkdir(exist_ok=True)
+        if os.access(here, os.W_OK):
+            return here
+    except OSError:
+        pass
+    return Path(tempfile.gettempdir()) / "dyngrasp-numba"
+
+
+@contextlib.contextmanager
+def cache_lock(source: str) -> Iterator[None]:
+    """Hold this process's compile lock and an exclusive ``flock`` on the lock file in the Numba cache folder of
+    ``source`` (a module's file): one thread of one process compiles or loads cached loops at a time. Where
+    ``fcntl`` is missing (Windows) only the thread lock is held."""
+    with _THREAD_LOCK:
+        try:
+            import fcntl
+        except ImportError:  # pragma: no cover - not on POSIX
+            yield
             return
-        from numba import njit
-
-        g = globals()
-        for name in _LOOPS:  # all replaced before any runs: a loop that calls another resolves it when it compiles
-            g[name] = njit(cache=True, nogil=True)(g[name])
-        _COMPILED = True
-
-
-# ---------------------------------------------------------------------------------------------- voxel cloud
-def _cell_coords(depth, cf, rf, voxel, kx, ky, kz):
-    """Per pixel: the voxel coordinates floor(p / voxel) of its lifted point (every pixel, valid or not: a
-    branch-free loop)."""
-    h, w = depth.shape
-    for v in range(h):
-        for u in range(w):
-            z = np.float64(depth[v, u])
-            kx[v, u] = np.floor(cf[u] * z / voxel)
-            ky[v, u] = np.floor(rf[v] * z / voxel)
-            kz[v, u] = np.floor(z / voxel)
+        folder = _cache_dir(source)
+        folder.mkdir(parents=True, exist_ok=True)
+        with open(folder / LOCK_NAME, "a+b") as f:
+            fcntl.flock(f.fileno(), fcntl.LOCK_EX)
+            try:
+                yield
+            finally:
+                fcntl.flock(f.fileno(), fcntl.LOCK_UN)
 
 
-def _insert(keys, sums, key, a0, a1, a2, c, shift):
-    """Add a run (sums a0, a1, a2 of c points) to cell ``key`` of the open-addressing table ``keys`` / ``sums``
-    (Fibonacci hashing, linear probing); 1 when the cell is new."""
-    size = len(keys)
-    slot = np.int64((np.uint64(key) * np.uint64(0x9E3779B97F4A7C15)) >> shift)
-    while keys[slot] != key and keys[slot] != -1:
-        slot = (slot + 1) & (size - 1)
-    new = keys[slot] == -1
-    if new:
-        keys[slot] = key
-        sums[slot, 0], sums[slot, 1], sums[slot, 2], sums[slot, 3] = a0, a1, a2, c
-    else:
-        sums[slot, 0] += a0
-        sums[slot, 1] += a1
-        sums[slot, 2] += a2
-        sums[slot, 3] += c
-    return 1 if new else 0
+class LoopSet:
+    """The plain-Python loops ``names`` of a module (its ``namespace``, ``globals()``) turned into Numba functions on
+    first use (numba is imported only then: importing dyngrasp stays light).
+
+    ``signatures(numba.types)`` returns, for the loops the module calls from Python, the argument types they are
+    called with; :meth:`ready` compiles exactly those (or loads them from the on-disk cache) under
+    :func:`cache_lock` and then forbids further compilation, so no call can start a compile outside the lock (a
+    call with other types raises ``TypeError``; the wrappers pass contiguous arrays of fixed dtypes). Loops only
+    called from other loops get no signature: they compile as part of their caller."""
+
+    def __init__(self, namespace: dict[str, Any], names: tuple[str, ...],
+                 signatures: Callable[[Any], dict[str, list[tuple]]], source: str) -> None:
+        self.namespace, self.names, self.signatures, self.source = namespace, names, signatures, source
+        self.compiled = False
+
+    def ready(self) -> None:
+        """Compile (or load) the loops once per process; safe to call from any thread or process at any time."""
+        if self.compiled:
+            return
+        with cache_lock(self.source):
+            if self.compiled:
+                return
+            from numba import njit, types
+
+            g = self.namespace
+            for name in self.names:  # all replaced before any compiles: a loop calling another resolves it then
+                g[name] = njit(cache=True, nogil=True)(g[name])
+            for name, sigs in self.signatures(types).items():
+                for sig in sigs:
+                    g[name].compile(sig)
+                g[name].disable_compile()
+            self.compiled = True
 
 
-def _voxel_slots(depth, mask, use_mask, cf, rf, voxel, kx, ky, kz, table_keys, table_sums):
-    """Hash the lifted pixels of ``depth`` into voxel cells: (keys (m,), sums (m, 4): x, y, z and count) of the
-    occupied cells, unordered. Keys are floor(p / voxel) minus their minimum over the valid pixels, flattened x-major;
-    runs of consecutive pixels in one cell are summed before they are hashed."""
-    h, w = depth.shape
-    _cell_coords(depth, cf, rf, voxel, kx, ky, kz)
-    big = 1e300
-    lo0, lo1, lo2 = big, big, big
-    hi0, hi1, hi2 = -big, -big, -big
-    runs = 0
-    p0, p1, p2 = big, big, big
-    for v in range(h):
-        for u in range(w):
-            if not depth[v, u] > 0 or (use_mask and not mask[v, u]):
-                continue
-            k0, k1, k2 = kx[v, u], ky[v, u], kz[v, u]
-            lo0, lo1, lo2 = min(lo0, k0), min(lo1, k1), min(lo2, k2)
-            hi0, hi1, hi2 = max(hi0, k0), max(hi1, k1), max(hi2, k2)
-            if k0 != p0 or k1 != p1 or k2 != p2:
-                runs += 1
-                p0, p1, p2 = k0, k1, k2
-    if runs == 0:
-        return np.zeros(0, np.int64), np.zeros((0, 4))
-    s1, s2 = np.int64(hi1 - lo1 + 1), np.int64(hi2 - lo2 + 1)
-    size = 1
-    bits = 0
-    while size < 1.5 * runs:
-        size *= 2
-        bits += 1
-    shift = np.uint64(64 - bits)
-    keys = table_keys[:size]
-    keys[:] = -1
-    sums = table_sums[:size]  # x, y, z sums and the count of each slot: one cache line per insert
-    m = 0
-    cur = np.int64(-1)
-    a0 = a1 = a2 = c = 0.0
-    for v in range(h):
-        for u in range(w):
-            if not depth[v, u] > 0 or (use_mask and not mask[v, u]):
-                continue
-            key = (np.int64(kx[v, u] - lo0) * s1 + np.int64(ky[v, u] - lo1)) * s2 + np.int64(kz[v, u] - lo2)
-            if key != cur:
-                if cur >= 0:
-                    m += _insert(keys, sums, cur, a0, a1, a2, c, shift)
-                cur = key
-                a0 = a1 = a2 = c = 0.0
-            z = np.float64(depth[v, u])
-            a0 += cf[u] * z
-            a1 += rf[v] * z
-            a2 += z
-            c += 1.0
-    m += _insert(keys, sums, cur, a0, a1, a2, c, shift)
-    occ = np.flatnonzero(keys >= 0)
-    return keys[occ], sums[occ]
+def _signatures(t: Any) -> dict[str, list[tuple]]:
+    f8, f4 = t.float64, t.float32
+    return {
+        "_fps": [(f8[::1], f8[::1], f8[::1], t.int64, t.int64)],
+        "_box_free": [(f8[:, ::1], f4[:, ::1], f4[:, ::1], f4[::1], f4[::1], f4[::1], f8[:, ::1], f8,
+                       *(f4,) * 9, t.int64)],
+        "_nms": [(f8[:, ::1], f8[:, ::1], t.int64[::1], f8, f8, t.boolean)],
+    }
 
 
-_local = threading.local()
-
-
-def _workspace(h: int, w: int) -> tuple[np.ndarray, ...]:
-    """This thread's reused buffers of :func:`voxel_cloud` for (h, w) images: fresh large arrays each frame cost
-    more in page faults than the work itself."""
-    ws = getattr(_local, "voxel", None)
-    if ws is None or ws[0].shape != (h, w):
-        size = 1
-        while size < 1.5 * h * w:
-            size *= 2
-        ws = (np.empty((h, w)), np.empty((h, w)), np.empty((h, w)), np.empty(size, np.int64), np.empty((size, 4)))
-        _local.voxel = ws
-    return ws
-
-
-def voxel_cloud(depth: np.ndarray, K: np.ndarray, voxel: float, mask: np.ndarray | None = None) -> np.ndarray:
-    """:func:`dyngrasp.rngnet.patches.scene_cloud`: centroids (M, 3) of the pixels with depth (inside ``mask``)
-    in each occupied ``voxel`` (m) cell, in the order of the cells' flat keys (the same cells and order; the
-    sums may differ in the last bit, as they are added in another order)."""
-    _ready()
-    d = np.asarray(depth)
-    d = np.ascontiguousarray(d if d.dtype in (np.float32, np.float64) else d.astype(np.float32))
-    use = mask is not None
-    mk = np.ascontiguousarray(mask, dtype=np.bool_) if use else np.zeros((1, 1), np.bool_)
-    h, w = d.shape
-    cf = (np.arange(w) - K[0, 2]) / K[0, 0]  # x = cf[u] z and y = rf[v] z, as scene_cloud forms them
-    rf = (np.arange(h) - K[1, 2]) / K[1, 1]
-    kx, ky, kz, tk, ts = _workspace(h, w)
-    keys, sums = _voxel_slots(d, mk, use, cf, rf, float(voxel), kx, ky, kz, tk, ts)
-    if len(keys) == 0:
-        return np.zeros((0, 3))
-    s = sums[np.argsort(keys)]
-    return s[:, :3] / s[:, 3:]
+_LOOPS = LoopSet(globals(), ("_fps", "_box_free", "_nms"), _signatures, __file__)
+_ready = _LOOPS.ready
 
 
 # ---------------------------------------------------------------------------------------------- sampling
@@ -199,28 +151,6 @@ def fps_indices(points: np.ndarray, n: int, first: int) -> np.ndarray:
     _ready()
     px, py, pz = np.ascontiguousarray(np.asarray(points, dtype=float).T)
     return _fps(px, py, pz, int(n), int(first))
-
-
-def _plane_counts(px, py, pz, normals, offsets, thresh):
-    k = len(normals)
-    out = np.zeros(k, np.int64)
-    for i in range(k):
-        a, b, c, o = normals[i, 0], normals[i, 1], normals[i, 2], offsets[i]
-        cnt = 0
-        for j in range(len(px)):
-            if abs(px[j] * a + py[j] * b + pz[j] * c - o) < thresh:
-                cnt += 1
-        out[i] = cnt
-    return out
-
-
-def plane_counts(points: np.ndarray, normals: np.ndarray, offsets: np.ndarray, thresh: float) -> np.ndarray:
-    """(K,) number of ``points`` (N, 3) with |p . n_k - o_k| < ``thresh`` for each hypothesis (n_k, o_k): the
-    inlier counts of :func:`dyngrasp.rngnet.patches._dominant_plane`."""
-    _ready()
-    px, py, pz = np.ascontiguousarray(np.asarray(points, dtype=float).T)
-    return _plane_counts(px, py, pz, np.ascontiguousarray(normals, dtype=float),
-                         np.ascontiguousarray(offsets, dtype=float), float(thresh))
 
 
 # ---------------------------------------------------------------------------------------------- collision
@@ -329,7 +259,8 @@ def box_free_kernel(points: np.ndarray, t: np.ndarray, R: np.ndarray, w: np.ndar
     # the thresholds as box_free compares them: NumPy casts a Python float to the float32 of the array
     th = [f32(v) for v in (depth - L, depth, depth - L + mg, depth - mg, depth - L - pd + mg, depth - L - mg,
                            max(h / 2.0, h / 2.0 - mg), h / 2.0, h / 2.0 - mg)]
-    hw_lo, hw_hi = hw + margin, hw + fw - margin  # float32, as box_free forms them
+    hw_lo, hw_hi = hw + margin, hw + fw - margin  # float32, as box_free forms them (margin a Python float)
+    hw_lo, hw_hi = hw_lo.astype(f32, copy=False), hw_hi.astype(f32, copy=False)
     return _box_free(np.ascontiguousarray(pts.T), np.ascontiguousarray(t.T, dtype=f32),
                      np.ascontiguousarray(R.reshape(n, 9).T, dtype=f32), hw, hw_lo, hw_hi,
                      np.ascontiguousarray(centres.T), rmax, *th, int(min_inner))

@@ -72,8 +72,9 @@ _SOURCES = ("sim.py", "core.py", "robot.py", "render.py", "camera.py", "config.p
 
 def scene_fingerprint() -> str:
     """Short hash of what defines the test scenes: the env sources (sim, robot, renderer, clutter task,
-    this module), ``clutter.yaml``, the object catalogue (``dyngrasp/objects.py``, ``geometry.py``) and the
-    pybullet version. Cached scenes live under it, so edits there never pair stale images with new meshes."""
+    this module), ``clutter.yaml``, the object catalogue (``dyngrasp/objects.py``, ``geometry.py``), the pixel
+    convention (``pointcloud.py``) and the pybullet version. Cached scenes live under it, so edits there never pair
+    stale images with new meshes."""
     import hashlib
     from importlib import metadata
 
@@ -83,7 +84,8 @@ def scene_fingerprint() -> str:
     h = hashlib.sha1(f"format {FORMAT_VERSION}; pybullet {metadata.version('pybullet')}".encode())
     here = Path(__file__).parent
     pkg = Path(dyngrasp.__file__).parent
-    for f in [here / s for s in _SOURCES] + [config_dir() / "clutter.yaml", pkg / "objects.py", pkg / "geometry.py"]:
+    for f in [here / s for s in _SOURCES] + [config_dir() / "clutter.yaml", pkg / "objects.py", pkg / "geometry.py",
+                                             pkg / "pointcloud.py"]:
         h.update(f.name.encode())
         h.update(f.read_bytes())
     return h.hexdigest()[:10]

@@ -19,6 +19,7 @@ from embreex import rtcore_scene as rtcs
 from embreex.mesh_construction import TriangleMesh
 
 from dyngrasp.geometry import invert_transform
+from dyngrasp.pointcloud import rays
 
 from .sim import ShapePart, Sim
 
@@ -97,11 +98,11 @@ class RaycastRenderer:
         return [f"{p.body}:{p.link}" for p in self._parts]
 
     def _camera_dirs(self, K: np.ndarray, width: int, height: int) -> np.ndarray:
+        """(H W, 3) float32 rays through the pixel centres (:func:`dyngrasp.pointcloud.rays`, the one pixel
+        convention), row-major; z = 1, so Embree's t is the depth along z."""
         key = (width, height, *np.round(K.ravel(), 6))
         if key not in self._dirs:
-            u, v = np.meshgrid(np.arange(width) + 0.5, np.arange(height) + 0.5)
-            d = np.stack([(u - K[0, 2]) / K[0, 0], (v - K[1, 2]) / K[1, 1], np.ones_like(u)], -1)
-            self._dirs[key] = d.reshape(-1, 3).astype(np.float32)  # z = 1: Embree's t is the depth along z
+            self._dirs[key] = rays(K, (height, width)).reshape(-1, 3).astype(np.float32)
         return self._dirs[key]
 
     def render(self, K: np.ndarray, T_world_cam: np.ndarray, width: int, height: int, near: float = 0.01,

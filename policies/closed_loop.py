@@ -33,7 +33,7 @@ re-detecting until ``lock_dist`` from the grasp, close, lift :data:`~policies.ex
 detect afresh. The EE orientation, the gripper twin that suits the wrist joint and the floor above the
 support come from :mod:`policies.servo`, whose math is the privileged expert's.
 
-Detectors: any of :data:`dyngrasp.evaluation.ap.DETECTORS` except ``oracle`` (it needs the privileged
+Detectors: any of :data:`dyngrasp.detection.registry.DETECTORS` except ``oracle`` (it needs the privileged
 object poses through ``set_scene``; the privileged baseline is ``expert`` with ``grasp_source=oracle``).
 """
 
@@ -47,6 +47,7 @@ from scipy.spatial.transform import Rotation
 
 from dyngrasp.detection.registry import DETECTORS, detector_config, make_detector
 from dyngrasp.panda import RobotState, robot_spheres
+from dyngrasp.pointcloud import rays
 from dyngrasp.registry import OptionError
 
 from .options import ClosedLoopOptions
@@ -117,7 +118,7 @@ class ClosedLoopPolicy:
         self.support_z, self.box = self._workspace(u.cfg)
         if opts["feedforward"] == "auto":  # clutter objects rest: a velocity estimate there would be noise
             opts["feedforward"] = self.scene != "clutter"
-        self._rays: np.ndarray | None = None
+        self._rays: tuple[tuple, np.ndarray] | None = None  # (shape and K, rays)
         self.reset(None, {})
 
     # ------------------------------------------------------------------ set-up
@@ -182,13 +183,12 @@ class ClosedLoopPolicy:
 
     # ------------------------------------------------------------------ perception
     def _world_points(self, frame) -> np.ndarray:
-        h, w = frame.depth.shape
-        if self._rays is None or self._rays.shape[:2] != (h, w):
-            v, u = np.mgrid[0:h, 0:w]
-            K = frame.K
-            self._rays = np.stack([(u + 0.5 - K[0, 2]) / K[0, 0], (v + 0.5 - K[1, 2]) / K[1, 1], np.ones((h, w))], -1)
+        """World points (H, W, 3) of every pixel (the pixel convention of :mod:`dyngrasp.pointcloud`)."""
+        key = (frame.depth.shape, frame.K.tobytes())
+        if self._rays is None or self._rays[0] != key:
+            self._rays = (key, rays(frame.K, frame.depth.shape))
         T = frame.T_world_cam
-        pc = self._rays * frame.depth[..., None]
+        pc = self._rays[1] * frame.depth[..., None]
         return pc @ T[:3, :3].T + T[:3, 3]
 
     def workspace_mask(self, frame, q: np.ndarray, width: float, centre: np.ndarray | None = None) -> np.ndarray:

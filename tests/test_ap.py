@@ -8,17 +8,10 @@ import trimesh
 
 from dyngrasp.detection.heuristic import HeuristicDetector
 from dyngrasp.detection.random_detector import RandomDetector
-from dyngrasp.evaluation.ap import (
-    MU_LIST,
-    TOP_K,
-    eval_image,
-    eval_scene,
-    eval_split,
-    gripper_box_test,
-    precision_at_k,
-    summarize_accuracy,
-    table_points,
-)
+from dyngrasp.evaluation.ap import MU_LIST, TOP_K, eval_image, precision_at_k, summarize_accuracy
+from dyngrasp.evaluation.protocols import gripper_box_test
+from dyngrasp.evaluation.runner import eval_scene, eval_split
+from dyngrasp.evaluation.scene_models import table_points
 from dyngrasp.geometry import RGBDFrame, intrinsics_from_fov, invert_transform, look_at
 from dyngrasp.grasps import GraspSet
 from dyngrasp.grippers import PANDA
@@ -218,19 +211,47 @@ def test_heuristic_grasps_the_box_from_above():
 
 
 def test_eval_split_smoke(small_scene):
+    from dyngrasp.app.scene_sources import CachedTestScenes
+
     ts, _ = small_scene
-    res = eval_split(RandomDetector(seed=0), "seen", scenes=1, views=2, width=128, height=72,
-                     root=str(ts.dir.parents[2]), progress=False)
-    for k in ("detector", "split", "scenes", "images", "AP", "AP0.8", "AP0.4", "per_scene"):
+    source = CachedTestScenes(root=str(ts.dir.parents[2]), views=2, width=128, height=72)
+    res = eval_split(RandomDetector(seed=0), "seen", scenes=1, source=source, progress=False)
+    for k in ("detector", "split", "scenes", "images", "AP", "AP0.8", "AP0.4", "AP_mu", "views", "resolution",
+              "protocol", "depth_noise", "sensor", "testset", "per_scene", "wall_time_s", "detect_time_s"):
         assert k in res
     assert res["detector"] == "random" and res["scenes"] == 1 and res["images"] == 2
+    assert res["views"] == 2 and res["resolution"] == [128, 72] and res["testset"] == {"seen": ts.fingerprint}
     assert 0.0 <= res["AP"] <= 100.0 and np.isfinite([res["AP"], res["AP0.8"], res["AP0.4"]]).all()
+    with pytest.raises(TypeError, match="detector object"):
+        eval_split("random", "seen", scenes=1, source=source)
+    with pytest.raises(ValueError, match="unknown split"):
+        eval_split(RandomDetector(seed=0), "train", scenes=1, source=source)
+
+
+def test_eval_split_takes_any_scene_source():
+    """The runner needs no envs: a source of in-memory scenes is enough."""
+    scene = {**_scene(), "rgb": np.zeros((1, 120, 160, 3), np.uint8), "depth": _box_on_plane_depth()[None],
+             "K": intrinsics_from_fov(160, 120, 50.0)[None], "T_world_cam": T_CAM[None], "seed": 3}
+
+    class Scenes(list):
+        fingerprint, views, width, height = "mem", 1, 160, 120
+
+    class Source:
+        def splits(self, split):
+            return (split,)
+
+        def scene_set(self, split, scenes):
+            return Scenes([scene] * scenes)
+
+    res = eval_split(HeuristicDetector(seed=0), "mine", scenes=2, source=Source(), progress=False)
+    assert res["testset"] == {"mine": "mem"} and res["images"] == 2 and res["resolution"] == [160, 120]
+    assert res["per_scene"][0]["AP"] == res["per_scene"][1]["AP"]
 
 
 def test_cli_eval_ap(tmp_path, monkeypatch, capsys):
     import json
 
-    from dyngrasp.cli import main
+    from dyngrasp.app.cli import main
 
     monkeypatch.setenv("DYNGRASP_CACHE", str(tmp_path / "cache"))
     out = tmp_path / "ap.json"

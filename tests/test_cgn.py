@@ -15,6 +15,7 @@ from dyngrasp.detection.cgn import cgn_to_gripper_frame
 from dyngrasp.geometry import RGBDFrame, intrinsics_from_fov, look_at, transform_points
 from dyngrasp.grasps import GraspSet
 from dyngrasp.grippers import PANDA
+from dyngrasp.pointcloud import rays
 
 needs_cgn = pytest.mark.skipif(importlib.util.find_spec("cgn_pytorch") is None,
                                reason="cgn-pytorch not installed (pip install --no-deps cgn-pytorch)")
@@ -139,8 +140,7 @@ def _box_frame(w: int = 160, h: int = 120, eye=(0.62, -0.2, 0.3)) -> tuple[RGBDF
     lo, hi = np.array([0.475, -0.0175, 0.0]), np.array([0.525, 0.0175, 0.06])
     K = intrinsics_from_fov(w, h, 50.0)
     T = look_at(eye, [0.5, 0.0, 0.03])
-    u, v = np.meshgrid(np.arange(w) + 0.5, np.arange(h) + 0.5)
-    ray_cam = np.stack([(u - K[0, 2]) / K[0, 0], (v - K[1, 2]) / K[1, 1], np.ones_like(u)], -1).reshape(-1, 3)
+    ray_cam = rays(K, (h, w)).reshape(-1, 3)
     d, o = ray_cam @ T[:3, :3].T, T[:3, 3]  # camera depth = ray parameter (ray_cam z = 1)
     s_plane = np.where(d[:, 2] < 0, -o[2] / np.minimum(d[:, 2], -1e-12), np.inf)
     with np.errstate(divide="ignore", invalid="ignore"):
@@ -244,7 +244,7 @@ def test_build_6d_grasps_matches_the_port_loop():
 @needs_cgn
 def test_make_detector_registers_cgn():
     from dyngrasp.detection.cgn import CGNDetector
-    from dyngrasp.evaluation.ap import DETECTORS, make_detector
+    from dyngrasp.detection.registry import DETECTORS, make_detector
 
     assert "cgn" in DETECTORS
     assert isinstance(make_detector("cgn", seed=1), CGNDetector)

@@ -10,10 +10,10 @@ from dyngrasp.app.bench import BenchError, parse_policy_options
 from dyngrasp.app.cli import main
 from dyngrasp.grasps import GraspSet
 from dyngrasp.labels.antipodal import MeshCaster
+from dyngrasp.labels.oracle_grasps import SIM_FINGERS
 from dyngrasp.labels.scene_labels import OccupancyGrid, collides
 from dyngrasp.objects import get_object
 from policies import POLICIES, make_policy
-from dyngrasp.labels.oracle_grasps import SIM_FINGERS
 
 
 @pytest.fixture(scope="module")

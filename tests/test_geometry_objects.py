@@ -3,17 +3,8 @@
 import numpy as np
 import pytest
 
-from dyngrasp.geometry import RGBDFrame, deproject, intrinsics_from_fov, invert_transform, look_at, project
+from dyngrasp.geometry import RGBDFrame, invert_transform, look_at
 from dyngrasp.objects import MAX_LONG, MAX_MID, SIZE_RANGE, catalogue, get_object, object_names
-
-
-def test_project_deproject_round_trip():
-    K = intrinsics_from_fov(640, 360, 50.0)
-    depth = np.full((360, 640), 0.8, np.float32)
-    pts = deproject(depth, K)
-    uv = project(pts, K)
-    v, u = np.nonzero(depth > 0)
-    assert np.allclose(uv, np.stack([u + 0.5, v + 0.5], 1), atol=1e-6)
 
 
 def test_look_at_is_opencv():

@@ -97,10 +97,12 @@ def test_at_pose_trial_needs_a_free_spawn():
 
 
 def test_panda_collision_model_agrees_with_the_trial():
-    """ap.panda_box_test (the evaluator's experimental Panda collision model) calls the neighbour grasp a
-    collision and the clean one not; graspnetAPI's small gripper misses the neighbour under the hand body."""
-    from dyngrasp.evaluation.ap import gripper_box_test, model_points, panda_box_test
+    """panda_box_test (the evaluator's Panda box collision model) calls the neighbour grasp a collision and the
+    clean one not; graspnetAPI's small gripper misses the neighbour under the hand body."""
+    from dyngrasp.evaluation.protocols import gripper_box_test
+    from dyngrasp.evaluation.scene_models import model_points
     from dyngrasp.geometry import transform_points
+    from dyngrasp.panda_hand import panda_box_test
 
     o, T, h = _box_scene()
     t = (T[:3, 3] + [0.0, 0.0, h / 2])[None]

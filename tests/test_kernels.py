@@ -13,6 +13,7 @@ from dyngrasp import kernels
 from dyngrasp.geometry import RGBDFrame
 from dyngrasp.grasps import GraspSet, grasp_nms, rngnet_rotation
 from dyngrasp.grippers import PANDA
+from dyngrasp.pointcloud import voxel_cloud
 
 pytestmark = pytest.mark.skipif(not kernels.ENABLED, reason="numba not installed (the `speed` extra)")
 
@@ -45,52 +46,15 @@ def _depth(rng: np.random.Generator) -> np.ndarray:
     return d
 
 
-def test_voxel_cloud_matches_scene_cloud(reference):
-    from dyngrasp.rngnet.patches import scene_cloud
-
-    rng = np.random.default_rng(0)
-    d = _depth(rng)
-    mask = rng.random(d.shape) < 0.8
-    for m in (None, mask):
-        for voxel in (0.005, 0.002):
-            a = kernels.voxel_cloud(d, K, voxel, m)
-            b = reference(scene_cloud, d, K, voxel, m)
-            assert a.shape == b.shape  # the same cells, in the same (flat key) order
-            np.testing.assert_allclose(a, b, rtol=0, atol=1e-12)  # sums added in another order
-    assert kernels.voxel_cloud(np.zeros((4, 5), np.float32), K, 0.005).shape == (0, 3)
-    one = np.zeros((4, 5), np.float32)
-    one[2, 3] = 0.5
-    expected = [[(3 - 320) / 386 * 0.5, (2 - 180) / 386 * 0.5, 0.5]]
-    np.testing.assert_allclose(kernels.voxel_cloud(one, K, 0.005), expected)
-    half = d.astype(np.float16)  # the training shards store depth as float16
-    np.testing.assert_allclose(kernels.voxel_cloud(half, K, 0.005), reference(scene_cloud, half, K, 0.005), atol=1e-12)
-    # another image size gets its own buffers
-    assert kernels.voxel_cloud(d[:100, :200], K, 0.005).shape == reference(scene_cloud, d[:100, :200], K, 0.005).shape
-
-
-def test_fps_and_plane_counts_match_the_references(reference):
-    from dyngrasp.rngnet.patches import _dominant_plane, fps, scene_cloud
+def test_fps_matches_the_reference(reference):
+    """(The voxel cloud and the plane fit moved to dyngrasp.pointcloud: tests/test_pointcloud.py.)"""
+    from dyngrasp.rngnet.patches import fps
 
     rng = np.random.default_rng(1)
-    cloud = scene_cloud(_depth(rng), K, 0.005)
+    cloud = voxel_cloud(_depth(rng), K, 0.005)
     for n in (1, 30, len(cloud) + 5):
         np.testing.assert_array_equal(fps(cloud, n, np.random.default_rng(4)),
                                       reference(fps, cloud, n, np.random.default_rng(4)))
-    sub = cloud[rng.choice(len(cloud), 3000, replace=False)]
-    normals = rng.normal(size=(50, 3))
-    normals /= np.linalg.norm(normals, axis=1, keepdims=True)
-    normals[0] = [0.0, 0.0, 1.0]  # the table
-    offsets = rng.uniform(0.5, 0.8, 50)
-    offsets[0] = 0.7
-    counts = kernels.plane_counts(sub, normals, offsets, 0.005)
-    ref = np.count_nonzero(np.abs(sub @ normals.T - offsets) < 0.005, axis=0)
-    assert np.abs(counts - ref).max() <= 1 and counts[0] > 1000  # at most a rounding at the threshold
-    for thr in (0.005, 1e-4):
-        p1 = _dominant_plane(sub, np.random.default_rng(3), thr)
-        p2 = reference(_dominant_plane, sub, np.random.default_rng(3), thr)
-        assert (p1 is None) == (p2 is None)
-        if p1 is not None:
-            np.testing.assert_allclose(p1[0], p2[0], atol=1e-12)
 
 
 def _grasps(rng: np.random.Generator, cloud: np.ndarray, n: int) -> tuple[np.ndarray, ...]:
@@ -103,10 +67,9 @@ def _grasps(rng: np.random.Generator, cloud: np.ndarray, n: int) -> tuple[np.nda
 
 def test_box_free_kernel_gives_the_reference_answer(reference):
     from dyngrasp.rngnet.decode import box_free
-    from dyngrasp.rngnet.patches import scene_cloud
 
     rng = np.random.default_rng(2)
-    cloud = scene_cloud(_depth(rng), K, 0.004)
+    cloud = voxel_cloud(_depth(rng), K, 0.004)
     t, R, w = _grasps(rng, cloud, 500)
     for margin, k in ((0.0, 2), (0.002, 0), (0.0, 20), (-0.001, 2)):
         a = kernels.box_free_kernel(cloud, t, R, w, 0.02, PANDA, margin, k)
@@ -155,7 +118,7 @@ def test_detector_gives_the_same_grasps_with_and_without_kernels(reference):
 
 
 def test_kernels_can_be_switched_off_and_are_imported_lazily():
-    code = ("import sys, dyngrasp.kernels as k, dyngrasp.rngnet.patches; "
+    code = ("import sys, dyngrasp.kernels as k, dyngrasp.pointcloud, dyngrasp.rngnet.patches; "
             "assert 'numba' not in sys.modules; print(k.ENABLED)")
     env = dict(os.environ, DYNGRASP_KERNELS="0")
     out = subprocess.run([sys.executable, "-c", code], check=True, capture_output=True, text=True, env=env)
@@ -174,3 +137,27 @@ def test_grasp_subsets_skip_no_field():
         for name in ("translations", "rotations", "widths", "depths", "scores", "object_ids", "heights"):
             np.testing.assert_array_equal(getattr(sub, name), getattr(g, name)[ref])
     assert g[3].translations.shape == (1, 3) and g[np.array(4)].rotations.shape == (1, 3, 3)
+
+
+def test_cache_lock_excludes_other_processes(tmp_path, monkeypatch):
+    """While one process holds the compile lock of a cache folder, another waits for it (so it never loads a cache
+    file that is still being written)."""
+    import time
+
+    monkeypatch.setenv("NUMBA_CACHE_DIR", str(tmp_path))
+    marker = tmp_path / "held"
+    code = ("import sys, time, pathlib; from dyngrasp import kernels; "
+            "cm = kernels.cache_lock(kernels.__file__); cm.__enter__(); pathlib.Path(sys.argv[1]).touch(); "
+            "time.sleep(1.5); cm.__exit__(None, None, None)")
+    holder = subprocess.Popen([sys.executable, "-c", code, str(marker)])
+    try:
+        t0 = time.monotonic()
+        while not marker.exists():
+            assert time.monotonic() - t0 < 60 and holder.poll() is None
+            time.sleep(0.01)
+        t1 = time.monotonic()
+        with kernels.cache_lock(kernels.__file__):
+            waited = time.monotonic() - t1
+    finally:
+        holder.wait(timeout=60)
+    assert waited > 1.0 and (tmp_path / kernels.LOCK_NAME).exists()

@@ -16,6 +16,7 @@ from dyngrasp.grippers import PANDA
 from dyngrasp.labels import MU_LIST, MeshCaster, antipodal_scores, object_labels, scene_grasps
 from dyngrasp.labels.object_labels import cached_path, generate_views, labels_cache_dir, view_rotations
 from dyngrasp.labels.scene_labels import OccupancyGrid, collides
+from dyngrasp.pointcloud import rays
 
 FAST = dict(n_views=60, n_angles=6, spacing=0.008)  # quick label grids for the tests
 ALL = 10 ** 6  # max_per_object: no cap
@@ -236,7 +237,7 @@ def test_cache_env_var(tmp_path, monkeypatch):
 
 
 def test_labels_cli(tmp_path, capsys):
-    from dyngrasp.cli import main
+    from dyngrasp.app.cli import main
 
     folder = tmp_path / "objs"
     folder.mkdir()
@@ -266,8 +267,7 @@ def render(meshes_T, eye=(0.0, -0.3, 0.5), target=(0.0, 0.0, 0.0), size=(128, 96
     W, H = size
     K = intrinsics_from_fov(W, H, 50.0)
     T = look_at(np.array(eye), np.array(target))
-    v, u = np.mgrid[0:H, 0:W]
-    d = np.stack([(u + 0.5 - K[0, 2]) / K[0, 0], (v + 0.5 - K[1, 2]) / K[1, 1], np.ones((H, W))], -1).reshape(-1, 3)
+    d = rays(K, (H, W)).reshape(-1, 3)
     dw = d @ T[:3, :3].T
     dist, _ = scene.cast(np.broadcast_to(T[:3, 3], dw.shape), dw)
     z = np.where(np.isfinite(dist), dist / np.linalg.norm(d, axis=1), 0.0).reshape(H, W)

@@ -6,10 +6,11 @@ import numpy as np
 import pytest
 import trimesh
 
-from dyngrasp.evaluation.ap import PROTOCOLS, Protocol, get_protocol, panda_box_test
+from dyngrasp.evaluation.protocols import PROTOCOLS, Protocol, get_protocol
 from dyngrasp.grippers import GRASPNET_EVAL
 from dyngrasp.labels.antipodal import MeshCaster, antipodal_arrays
 from dyngrasp.labels.pad_contacts import PANDA_PAD, PadGeometry, pad_arrays
+from dyngrasp.panda_hand import panda_box_test
 
 # gripper frame = mesh frame: approach x = -z (top down), closing y = +y, height z = x cross y = +x
 X, Y = np.array([[0.0, 0.0, -1.0]]), np.array([[0.0, 1.0, 0.0]])
@@ -122,8 +123,9 @@ def test_hand_filter_drops_a_grasp_whose_hand_meets_the_table():
     shift = trimesh.transformations.translation_matrix
     scene = trimesh.util.concatenate([trimesh.creation.box(extents=(0.6, 0.6, 0.02), transform=shift([0, 0, -0.01])),
                                       trimesh.creation.box(extents=(0.04, 0.04, 0.05), transform=shift([0, 0, 0.025]))])
-    v, u = np.mgrid[0:240, 0:320]
-    rays = np.stack([(u + 0.5 - K[0, 2]) / K[0, 0], (v + 0.5 - K[1, 2]) / K[1, 1], np.ones_like(u, float)], -1)
+    from dyngrasp.pointcloud import rays as pixel_rays
+
+    rays = pixel_rays(K, (240, 320))
     dirs = rays.reshape(-1, 3) @ T_world_cam[:3, :3].T
     caster = MeshCaster(scene)
     dist, _ = caster.cast(np.repeat(T_world_cam[:3, 3][None], len(dirs), 0), dirs)

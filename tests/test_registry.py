@@ -82,7 +82,8 @@ def test_make_detector_and_resolved_config():
     det = make_detector("rngnet", {"checkpoint": "panda-fast", "num_centers": 32, "backend": "eager"})
     cfg = detector_config("rngnet", det, {"checkpoint": "panda-fast", "num_centers": 32, "backend": "eager"})
     assert cfg["options"]["num_centers"] == 32 and cfg["resolved"]["backend"] == "eager"
-    assert cfg["resolved"]["checkpoint"].endswith("rngnet_panda_fast.pt") and len(cfg["resolved"]["checkpoint_sha256"]) == 64
+    assert cfg["resolved"]["checkpoint"].endswith("rngnet_panda_fast.pt")
+    assert len(cfg["resolved"]["checkpoint_sha256"]) == 64
     assert resolved_config("x", NoOptions()) == {"name": "x", "options": {}}
     assert DETECTORS.names(privileged=False) == ("random", "heuristic", "rngnet", "cgn")
 

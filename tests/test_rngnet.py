@@ -9,6 +9,7 @@ import torch
 from dyngrasp.geometry import RGBDFrame
 from dyngrasp.grasps import GraspSet, rngnet_angles, rngnet_rotation
 from dyngrasp.grippers import PANDA
+from dyngrasp.pointcloud import deproject, project, rays, voxel_filter
 from dyngrasp.rngnet.anchors import (
     anchor_grid,
     decode_theta,
@@ -25,7 +26,7 @@ from dyngrasp.rngnet.detector import (
     load_checkpoint,
 )
 from dyngrasp.rngnet.model import ModelConfig, RNGNet
-from dyngrasp.rngnet.patches import extract_patches, lift_pixels, project_points, source_map
+from dyngrasp.rngnet.patches import extract_patches, lift_pixels, source_map
 from dyngrasp.rngnet.sampler import pad_labels
 from dyngrasp.rngnet.targets import (
     anchor_labels,
@@ -83,8 +84,8 @@ def test_anchor_shift_moves_toward_the_labels_and_cell_order():
 
 def _box_scene(x0: float, y0: float) -> np.ndarray:
     """Ray-cast depth of an infinite table at z = 0.7 m and a 6 x 6 cm box top at z = 0.65 m centred at (x0, y0)."""
-    u = (np.arange(640)[None, :] - K[0, 2]) / K[0, 0]
-    v = (np.arange(360)[:, None] - K[1, 2]) / K[1, 1]
+    r = rays(K, (360, 640))
+    u, v = r[:, :, 0], r[:, :, 1]
     on_top = (np.abs(u * 0.65 - x0) < 0.03) & (np.abs(v * 0.65 - y0) < 0.03)
     return np.where(on_top, 0.65, 0.7).astype(np.float32)
 
@@ -210,10 +211,12 @@ def test_int8_backend_is_built_once_and_tracks_fp32(tmp_path, monkeypatch):
     x = det._calibration_patches(RGBDFrame(rgb, d, K, np.eye(4)))
     ref = RNGNetDetector(checkpoint=path, num_centers=16, patch_size=16, backend="onnx")._forward(torch.from_numpy(x))
     q = det._forward(torch.from_numpy(x))
-    for k in ("theta_logits", "log_widths", "anchor_logits"):  # a random tiny net: loose, but a wrong scale fails
+    # a random tiny net: loose, but a wrong scale fails. Its int8 error varies with the weights' seed and with the
+    # patches (seeds 0-3: correlations 0.92-0.999, relative errors up to 0.48 for one output)
+    for k in ("theta_logits", "log_widths", "anchor_logits"):
         err = float((q[k] - ref[k]).abs().max() / ref[k].abs().max())
         corr = float(np.corrcoef(q[k].numpy().ravel(), ref[k].numpy().ravel())[0, 1])
-        assert err < 0.5 and corr > 0.95, (k, err, corr)
+        assert err < 0.6 and corr > 0.9, (k, err, corr)
     g = det.detect(RGBDFrame(rgb, d, K, np.eye(4)))
     assert g.frame == "camera" and np.isfinite(g.scores).all()
 
@@ -374,7 +377,7 @@ def test_detect_command_writes_json_and_overlay(tmp_path):
 
     import cv2
 
-    from dyngrasp.cli import main
+    from dyngrasp.app.cli import main
 
     path = tmp_path / "m.pt"
     _tiny_checkpoint(path)
@@ -433,17 +436,14 @@ def test_numpy_decode_matches_the_anchor_rotations():
     np.testing.assert_allclose(g.widths, np.repeat(np.minimum(w.numpy(), PANDA.max_width), 4)[keep], atol=1e-6)
 
 
-def test_voxel_filter_and_box_test_match_the_heuristic_detector():
+def test_box_test_in_float32_matches_float64():
     from scipy.spatial import cKDTree
 
-    from dyngrasp.detection.heuristic import _voxel_down, box_test
-    from dyngrasp.rngnet.patches import strided_points, voxel_down
+    from dyngrasp.detection.heuristic import box_test
 
     rng = np.random.default_rng(0)
     d, _ = _scene()
-    for pts in (strided_points(d, K), rng.uniform(-0.1, 0.1, (5000, 3))):
-        np.testing.assert_allclose(voxel_down(pts, 0.005), _voxel_down(pts, 0.005), atol=1e-12)
-    cloud = voxel_down(strided_points(d, K), 0.005)
+    cloud = voxel_filter(deproject(d, K), 0.005)
     n = 200
     t = cloud[rng.integers(len(cloud), size=n)] + rng.normal(0, 0.02, (n, 3))
     R = rngnet_rotation(rng.uniform(-1.5, 1.5, n), rng.uniform(-1, 1, n), rng.uniform(-1, 1, n))
@@ -462,11 +462,10 @@ def test_box_free_matches_box_test():
 
     from dyngrasp.detection.heuristic import box_test
     from dyngrasp.rngnet.decode import box_free
-    from dyngrasp.rngnet.patches import strided_points, voxel_down
 
     rng = np.random.default_rng(1)
     d, _ = _scene()
-    cloud = voxel_down(strided_points(d, K), 0.004)
+    cloud = voxel_filter(deproject(d, K), 0.004)
     n = 400
     t = cloud[rng.integers(len(cloud), size=n)] + rng.normal(0, 0.02, (n, 3))
     t[::2] = [-0.034, -0.017, 0.655] + rng.normal(0, [0.005, 0.005, 0.01], (n // 2, 3))  # over the box top
@@ -483,36 +482,20 @@ def test_box_free_matches_box_test():
     assert not box_free(np.zeros((0, 3)), t, R, w, 0.02, PANDA).any()
 
 
-def test_fast_cloud_plane_and_fps_match_their_references(monkeypatch):
-    """scene_cloud == voxel_down(strided_points) bit for bit (dropped pixels, mask), _rank == np.unique's inverse,
-    _dominant_plane == heuristic.dominant_plane (same draws), fps == the one-at-a-time reference: the NumPy paths
-    (the compiled ones are held to these in test_kernels.py)."""
+def test_fps_matches_the_one_at_a_time_reference(monkeypatch):
+    """fps == the one-at-a-time reference: the NumPy path (the compiled one is held to it in test_kernels.py; the
+    voxel filter and plane fit are held to theirs in test_pointcloud.py)."""
     from dyngrasp import kernels
 
     monkeypatch.setattr(kernels, "ENABLED", False)
-    from dyngrasp.detection.heuristic import dominant_plane
-    from dyngrasp.rngnet.patches import _dominant_plane, _rank, fps, scene_cloud, strided_points, voxel_down
+    from dyngrasp.pointcloud import voxel_cloud
+    from dyngrasp.rngnet.patches import fps
 
     rng = np.random.default_rng(2)
     d, _ = _scene()
     d = d + rng.normal(0, 0.002, d.shape).astype(np.float32)
     d[rng.random(d.shape) < 0.05] = 0
-    mask = rng.random(d.shape) < 0.8
-    for m in (None, mask):
-        a = scene_cloud(d, K, 0.005, m)
-        b = voxel_down(strided_points(d, K, 1, m), 0.005)
-        assert a.shape == b.shape and (a == b).all()
-    for keys in (rng.integers(0, 50, 1000), rng.integers(0, 1 << 60, 1000), np.array([7])):
-        np.testing.assert_array_equal(_rank(keys), np.unique(keys, return_inverse=True)[1].reshape(-1))
-    cloud = scene_cloud(d, K, 0.005)
-    sub = cloud[rng.choice(len(cloud), 3000, replace=False)]
-    for thr in (0.005, 1e-4):
-        r1, r2 = np.random.default_rng(3), np.random.default_rng(3)
-        p1, p2 = dominant_plane(sub, r1, thr), _dominant_plane(sub, r2, thr)
-        assert (p1 is None) == (p2 is None)
-        if p1 is not None:
-            assert (p1[0] == p2[0]).all() and p1[1] == p2[1]
-        assert r1.integers(1 << 30) == r2.integers(1 << 30)
+    cloud = voxel_cloud(d, K, 0.005)
     ref = [int(np.random.default_rng(4).integers(len(cloud)))]
     dist = ((cloud - cloud[ref[0]]) ** 2).sum(axis=1)
     for _ in range(29):
@@ -582,7 +565,7 @@ def test_denoised_centres_stay_on_the_object_under_depth_noise(tmp_path):
     on_box = {}
     for mode in ("auto", "off"):
         det = RNGNetDetector(checkpoint=path, num_centers=16, patch_size=16, denoise=mode)
-        uv = project_points(det.centres(frame), K)  # the box top spans u 282-318, v 152-188
+        uv = project(det.centres(frame), K)  # the box top covers pixels u 282-317, v 152-187
         on_box[mode] = float(np.mean((np.abs(uv[:, 0] - 300) < 21) & (np.abs(uv[:, 1] - 170) < 21)))
         assert len(det.detect(frame)) >= 0
     assert on_box["auto"] == 1.0 and on_box["off"] < 0.5
@@ -658,7 +641,7 @@ def test_uncentred_patches_keep_camera_xyz_in_metres():
 
 
 def test_ablations_combine_and_reject_unknown_names():
-    from dyngrasp.cli_rngnet import UserError, _sampler_for
+    from dyngrasp.app.cli_rngnet import UserError, _sampler_for
     from dyngrasp.rngnet.sampler import SamplerConfig
 
     s, m = _sampler_for("fixed-size+no-scale-aug+no-norm", 32)

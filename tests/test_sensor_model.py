@@ -70,7 +70,7 @@ def test_bad_input_is_refused():
         stereo_depth(d[None], K, np.random.default_rng(0))
     with pytest.raises(ValueError, match="StereoModel"):
         StereoModel(baseline=0.0)
-    from dyngrasp.evaluation.ap import sensor_frame
+    from dyngrasp.evaluation.runner import sensor_frame
     from dyngrasp.rngnet.sampler import SamplerConfig
 
     f = RGBDFrame(np.zeros((240, 320, 3), np.uint8), d, K, np.eye(4))

@@ -112,6 +112,8 @@ def _sampler_for(ablation: str, patch_size: int) -> tuple[Any, Any]:
 
 
 def data_build(args: argparse.Namespace) -> int:
+    from envs.datasets import render_clutter_scene
+
     from ..rngnet.data import build_dataset
 
     try:
@@ -120,7 +122,7 @@ def data_build(args: argparse.Namespace) -> int:
             raise ValueError
     except ValueError:
         raise UserError(f"--worker must be K/N with 0 <= K < N, got {args.worker!r}") from None
-    res = build_dataset(args.out, args.scenes, args.views, args.scenes_per_shard, args.seed,
+    res = build_dataset(args.out, render_clutter_scene, args.scenes, args.views, args.scenes_per_shard, args.seed,
                         max_mu=args.max_mu, progress=not args.no_progress, worker=(k, n),
                         label_protocol=args.label_protocol)
     print(f"data  {res['built_scenes']} scenes built ({res['images']} images, {res['labels']} labels) in "
@@ -206,14 +208,15 @@ def draw_grasps(rgb: np.ndarray, grasps: Any, K: np.ndarray, top: int = 10) -> n
     """RGB copy with the ``top`` best grasps drawn as jaw lines (green = best ... red = worst)."""
     import cv2
 
+    from ..pointcloud import project
+
     img = rgb.copy()
     n = min(top, len(grasps))
     for i in range(n - 1, -1, -1):
         t, R, w = grasps.translations[i], grasps.rotations[i], grasps.widths[i]
         tip = t + grasps.depths[i] * R[:, 0]
         pts = np.array([tip - w / 2 * R[:, 1], tip + w / 2 * R[:, 1], t - w / 2 * R[:, 1], t + w / 2 * R[:, 1]])
-        z = np.maximum(pts[:, 2], 1e-6)
-        uv = np.stack([K[0, 0] * pts[:, 0] / z + K[0, 2], K[1, 1] * pts[:, 1] / z + K[1, 2]], 1).astype(int)
+        uv = np.floor(project(pts, K)).astype(int)  # the pixel holding each point
         f = i / max(n - 1, 1)
         col = (int(255 * f), int(255 * (1 - f)), 0)
         cv2.line(img, tuple(uv[0]), tuple(uv[2]), col, 2)

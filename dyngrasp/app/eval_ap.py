@@ -55,7 +55,7 @@ def add_parser(sub: Any, _positive_int: Any) -> None:
 
 
 def format_ap(res: dict[str, Any]) -> str:
-    """Table of an :func:`dyngrasp.evaluation.ap.eval_split` result (AP in percent), one row per split."""
+    """Table of an :func:`dyngrasp.evaluation.runner.eval_split` result (AP in percent), one row per split."""
     head = f"{'detector':<16} {'split':<8} {'scenes':>6} {'images':>6} {'AP':>6} {'AP0.8':>6} {'AP0.4':>6}"
     lines = [head, "-" * len(head)]
     rows = list(res.get("per_split", [])) if res["split"] == "all" else []
@@ -70,7 +70,8 @@ def format_ap(res: dict[str, Any]) -> str:
 def eval_ap_command(args: argparse.Namespace) -> int:
     import time
 
-    from ..evaluation.ap import eval_split
+    from ..evaluation.runner import eval_split
+    from .scene_sources import CachedTestScenes
 
     t0 = time.perf_counter()
     with stdout_to_stderr():  # PyBullet's banner
@@ -92,8 +93,9 @@ def eval_ap_command(args: argparse.Namespace) -> int:
             from ..detection.hand_filter import HandFilter
 
             det = HandFilter(det)
-        res = eval_split(det, args.split, scenes=args.scenes, progress=not args.no_progress,
-                         depth_noise=args.depth_noise, protocol=args.protocol, sensor=args.sensor)
+        res = eval_split(det, args.split, scenes=args.scenes, source=CachedTestScenes(),
+                         progress=not args.no_progress, depth_noise=args.depth_noise, protocol=args.protocol,
+                         sensor=args.sensor)
     res["detector"] = args.detector + ("+hand" if args.hand_filter else "")
     res["detector_config"] = {**config, "hand_filter": bool(args.hand_filter)}
     if args.split == "all":

@@ -46,6 +46,7 @@ import numpy as np
 from ..geometry import RGBDFrame
 from ..grasps import GraspSet
 from ..grippers import PANDA, GripperSpec
+from ..pointcloud import deproject_pixels, fit_plane
 
 __all__ = ["CGNDetector", "cgn_to_gripper_frame"]
 
@@ -155,10 +156,7 @@ class CGNDetector:
         depth = frame.depth
         valid = np.isfinite(depth) & (depth > self.z_range[0]) & (depth < self.z_range[1])
         v, u = np.nonzero(valid)
-        z = depth[v, u].astype(float)
-        K = frame.K
-        pts = np.stack([(u + 0.5 - K[0, 2]) * z / K[0, 0], (v + 0.5 - K[1, 2]) * z / K[1, 1], z], axis=1)
-        return pts, np.stack([v, u], axis=1)
+        return deproject_pixels(u, v, depth[v, u], frame.K), np.stack([v, u], axis=1)
 
     def _forward(self, points: np.ndarray) -> tuple[np.ndarray, ...]:
         """Network on ``points`` (N, 3, centred world frame): contact indices (M,) into ``points``,
@@ -180,30 +178,11 @@ class CGNDetector:
 
     def _plane_height(self, pts: np.ndarray, viewpoint: np.ndarray, rng: np.random.Generator, iters: int = 100,
                       inlier: float = 0.005) -> np.ndarray | None:
-        """Signed height (N,) of ``pts`` above the dominant plane (RANSAC, then least squares on its
-        inliers; positive on the side of ``viewpoint``, the camera), or None when no plane holds 15 % of
-        the points."""
-        if len(pts) < 50:
-            return None
-        best, best_n = None, 0
-        for a, b, c in rng.integers(0, len(pts), (iters, 3)):
-            n = np.cross(pts[b] - pts[a], pts[c] - pts[a])
-            nn = np.linalg.norm(n)
-            if nn < 1e-12:
-                continue
-            n /= nn
-            k = int((np.abs((pts - pts[a]) @ n) < inlier).sum())
-            if k > best_n:
-                best, best_n = (n, pts[a]), k
-        if best is None or best_n < 0.15 * len(pts):
-            return None
-        n, p0 = best
-        q = pts[np.abs((pts - p0) @ n) < inlier]
-        centroid = q.mean(axis=0)
-        n = np.linalg.svd(q - centroid, full_matrices=False)[2][2]
-        if n @ (viewpoint - centroid) < 0:
-            n = -n
-        return (pts - centroid) @ n
+        """Signed height (N,) of ``pts`` above the dominant plane (:func:`~dyngrasp.pointcloud.fit_plane`:
+        RANSAC, then least squares on its inliers; positive on the side of ``viewpoint``, the camera), or None
+        when no plane holds 15 % of the points."""
+        plane = fit_plane(pts, rng, inlier, iters, viewpoint=viewpoint, min_norm=1e-12)
+        return None if plane is None else pts @ plane[0] + plane[1]
 
     def _normals(self, cloud: np.ndarray, at: np.ndarray, viewpoint: np.ndarray) -> np.ndarray:
         """Unit surface normals (M, 3) at the points ``at`` by PCA over their ``normal_k`` nearest

@@ -17,12 +17,12 @@ from typing import Any
 
 import numpy as np
 
-from ..geometry import RGBDFrame, deproject
+from ..geometry import RGBDFrame
 from ..grasps import GraspSet
 from ..grippers import PANDA, GripperSpec
 from ..panda import MAX_OPENING
 from ..panda_hand import PANDA_TABLE_SINK, panda_box_test
-from .heuristic import _voxel_down, dominant_plane
+from ..pointcloud import fit_plane, voxel_cloud
 
 __all__ = ["HandFilter"]
 
@@ -54,9 +54,9 @@ class HandFilter:
         """(N,) bool: the hand of each camera-frame grasp hits the observed scene."""
         if len(grasps) == 0:
             return np.zeros(0, dtype=bool)
-        cloud = _voxel_down(deproject(frame.depth, frame.K, None), self.voxel)
+        cloud = voxel_cloud(frame.depth, frame.K, self.voxel)
         table = None
-        plane = dominant_plane(cloud, np.random.default_rng(self.seed)) if len(cloud) else None
+        plane = fit_plane(cloud, np.random.default_rng(self.seed)) if len(cloud) else None
         if plane is not None:
             n, c = plane
             cloud = cloud[np.abs(cloud @ n + c) > self.plane_thresh]

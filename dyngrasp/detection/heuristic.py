@@ -35,61 +35,12 @@ import itertools
 import numpy as np
 from scipy.spatial import cKDTree
 
-from ..geometry import RGBDFrame, deproject
+from ..geometry import RGBDFrame
 from ..grasps import GraspSet, grasp_nms
 from ..grippers import PANDA, GripperSpec
+from ..pointcloud import fit_plane, project, voxel_cloud
 
 __all__ = ["HeuristicDetector"]
-
-
-def dominant_plane(pts: np.ndarray, rng: np.random.Generator, thresh: float = 0.005,
-                   iters: int = 80) -> tuple[np.ndarray, float] | None:
-    """Dominant plane n . p + c = 0 (n toward the camera at the origin) of points (N, 3) by RANSAC,
-    or None when no plane holds 15 % of the points. thresh: inlier distance (m)."""
-    if len(pts) < 50:
-        return None
-    best, best_n = None, 0
-    tri = rng.integers(0, len(pts), (iters, 3))
-    for a, b, c in tri:
-        n = np.cross(pts[b] - pts[a], pts[c] - pts[a])
-        nn = np.linalg.norm(n)
-        if nn < 1e-9:
-            continue
-        n /= nn
-        k = int((np.abs(pts @ n - n @ pts[a]) < thresh).sum())
-        if k > best_n:
-            best, best_n = (n, -float(n @ pts[a])), k
-    if best is None or best_n < 0.15 * len(pts):
-        return None
-    return refine_plane(pts, *best, thresh)
-
-
-def refine_plane(pts: np.ndarray, n: np.ndarray, c: float, thresh: float) -> tuple[np.ndarray, float]:
-    """The plane n . p + c = 0 refitted by least squares to its inliers among ``pts`` (distance < thresh, m),
-    its normal turned toward the camera at the origin."""
-    inl = np.abs(pts @ n + c) < thresh
-    q = pts[inl]
-    centroid = q.mean(axis=0)
-    _, _, vt = np.linalg.svd(q - centroid, full_matrices=False)
-    n = vt[2]
-    c = -float(n @ centroid)
-    if c < 0:  # the camera (origin) on the positive side
-        n, c = -n, -c
-    return n, c
-
-
-def _voxel_down(points: np.ndarray, voxel: float) -> np.ndarray:
-    """Centroids (M, 3) of the points in each occupied ``voxel`` (m) cell."""
-    if len(points) == 0:
-        return points
-    keys = np.floor(points / voxel).astype(np.int64)
-    keys -= keys.min(axis=0)
-    span = keys.max(axis=0) + 1
-    flat = (keys[:, 0] * span[1] + keys[:, 1]) * span[2] + keys[:, 2]  # one int64 per voxel: a fast 1-D unique
-    _, inv, counts = np.unique(flat, return_inverse=True, return_counts=True)
-    sums = np.zeros((len(counts), 3))
-    np.add.at(sums, inv.reshape(-1), points)
-    return sums / counts[:, None]
 
 
 def box_test(tree: cKDTree, points: np.ndarray, t: np.ndarray, R: np.ndarray, w: np.ndarray, depth: float,
@@ -163,7 +114,7 @@ class HeuristicDetector:
 
     # ------------------------------------------------------------------ steps
     def _plane(self, pts: np.ndarray, rng: np.random.Generator, iters: int = 80) -> tuple[np.ndarray, float] | None:
-        return dominant_plane(pts, rng, self.plane_thresh, iters)
+        return fit_plane(pts, rng, self.plane_thresh, iters)
 
     def _normals(self, tree: cKDTree, cloud: np.ndarray, pts: np.ndarray) -> np.ndarray:
         k = min(self.normal_k, len(cloud))
@@ -181,13 +132,10 @@ class HeuristicDetector:
                     samples: int = 5) -> np.ndarray:
         """(N,) True where some point strictly between a and b is seen as empty (depth beyond it)."""
         h, w = frame.depth.shape
-        K = frame.K
         free = np.zeros(len(a), dtype=bool)
         for s in np.linspace(0.0, 1.0, samples + 2)[1:-1]:
-            p = a + s * (b - a)
-            z = np.maximum(p[:, 2], 1e-6)
-            u = np.floor(K[0, 0] * p[:, 0] / z + K[0, 2]).astype(np.int64)
-            v = np.floor(K[1, 1] * p[:, 1] / z + K[1, 2]).astype(np.int64)
+            p = a + s * (b - a)  # between two observed points: z > 0
+            u, v = np.floor(project(p, frame.K)).astype(np.int64).T
             ok = (u >= 0) & (u < w) & (v >= 0) & (v < h)
             d = np.zeros(len(p))
             d[ok] = frame.depth[v[ok], u[ok]]
@@ -286,7 +234,7 @@ class HeuristicDetector:
         """Grasps (camera frame) on the observed cloud; empty when the image holds no usable points."""
         rng = np.random.default_rng(self._seed)
         g = self.gripper
-        cloud = _voxel_down(deproject(frame.depth, frame.K, mask), self.voxel)
+        cloud = voxel_cloud(frame.depth, frame.K, self.voxel, mask)
         if len(cloud) < max(self.normal_k, 10):
             return GraspSet.empty("camera")
         cand = cloud

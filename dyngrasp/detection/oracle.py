@@ -26,9 +26,10 @@ import numpy as np
 import trimesh
 from scipy.spatial.transform import Rotation
 
-from ..geometry import RGBDFrame, invert_transform, project, transform_points
+from ..geometry import RGBDFrame, invert_transform, transform_points
 from ..grasps import GraspSet
 from ..grippers import PANDA, GripperSpec
+from ..pointcloud import project
 
 __all__ = ["OracleDetector"]
 
@@ -134,14 +135,14 @@ class OracleDetector:
 
 def _object_points(obj: Any) -> np.ndarray:
     """Surface points (P, 3) of a catalogue name, a catalogue object or a trimesh, in its body frame (m)."""
-    from ..evaluation.ap import _mesh_model_points, model_points
+    from ..evaluation.scene_models import mesh_model_points, model_points
 
     if isinstance(obj, str):
         return model_points(obj)
     if isinstance(obj, trimesh.Trimesh):
-        return _mesh_model_points(obj, 0)
+        return mesh_model_points(obj, 0)
     name = getattr(obj, "name", None)
-    return model_points(name) if isinstance(name, str) else _mesh_model_points(obj.mesh(), 0)
+    return model_points(name) if isinstance(name, str) else mesh_model_points(obj.mesh(), 0)
 
 
 def _in_mask(points_cam: np.ndarray, K: np.ndarray, mask: np.ndarray) -> np.ndarray:

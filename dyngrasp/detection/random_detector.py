@@ -4,8 +4,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..geometry import RGBDFrame, deproject
+from ..geometry import RGBDFrame
 from ..grasps import GraspSet
+from ..pointcloud import deproject
 
 __all__ = ["RandomDetector"]
 

@@ -11,7 +11,8 @@ skipped). Each holds I images (V views of S scenes) with:
   pixels; kind 2 = within alpha of a label, 1 = on an object, 0 = elsewhere in the workspace.
 
 Cameras: 0.35-1.0 m from the workspace centre, elevation 30-85 degrees, any azimuth, roll +-30 degrees.
-Scenes come from ``envs`` (PyBullet); this module imports it lazily.
+Scenes come from a :class:`SceneRenderer` the caller passes in (the composition root passes
+``envs.datasets.render_clutter_scene``, PyBullet); this module never imports ``envs``.
 """
 
 from __future__ import annotations
@@ -20,8 +21,9 @@ import json
 import os
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 from scipy.spatial import cKDTree
@@ -29,9 +31,10 @@ from scipy.spatial import cKDTree
 from ..geometry import RGBDFrame, look_at
 from ..grasps import GraspSet
 from ..grippers import PANDA, GripperSpec
-from .patches import xyz_map
+from ..pointcloud import deproject_pixels
 
-__all__ = ["DataConfig", "build_dataset", "training_object_pool", "load_shards", "train_camera_poses"]
+__all__ = ["DataConfig", "SceneRenderer", "build_dataset", "training_object_pool", "load_shards",
+           "train_camera_poses"]
 
 DISTANCE = (0.35, 1.0)
 ELEVATION_DEG = (30.0, 85.0)
@@ -41,6 +44,18 @@ LABEL_DEPTH = 0.02
 
 class DataConfig(dict):
     """Plain-dict settings of a dataset build (saved as ``data.json`` beside the shards)."""
+
+
+class SceneRenderer(Protocol):
+    """What renders a training scene: ``render(objects, seed, camera_poses, width, height)`` settles the catalogue
+    objects ``objects`` (drawn with env seed ``seed``) on the table and renders them from the cameras
+    ``camera_poses(rng, workspace_centre)`` returns, as ``envs.datasets.render_clutter_scene`` does. Returns the
+    scene dict of ``envs.datasets.build_test_scene`` (``rgb``, ``depth``, ``seg``, ``K``, ``T_world_cam``,
+    ``T_world_obj``, ``object_catalogue``, ...)."""
+
+    def __call__(self, objects: list[str], seed: int,
+                 camera_poses: Callable[[np.random.Generator, np.ndarray], list[np.ndarray]], width: int,
+                 height: int) -> dict[str, Any]: ...
 
 
 def train_camera_poses(rng: np.random.Generator, centre: np.ndarray, views: int) -> list[np.ndarray]:
@@ -118,7 +133,7 @@ def _panda_rescored(g: GraspSet, poses: dict[int, tuple[str, np.ndarray]], gripp
     """World-frame labels ``g`` (object ids set) rescored with the flat-pad mu of ``pad`` (a
     :class:`~dyngrasp.labels.pad_contacts.PadGeometry`; None: ``PANDA_PAD``) (score 1.1 - mu, kept when
     0 < mu <= max_mu) and without those whose Franka hand hits an object's model points or the table (z = 0)."""
-    from ..evaluation.ap import model_points
+    from ..evaluation.scene_models import model_points
     from ..geometry import invert_transform, transform_points
     from ..labels.antipodal import MeshCaster
     from ..labels.pad_contacts import PANDA_PAD, pad_scores
@@ -157,8 +172,7 @@ def _view_labels(world: tuple[np.ndarray, ...], depth: np.ndarray, K: np.ndarray
     vs, us = np.nonzero(depth > 0)
     if len(us) and keep.any():
         sub = np.random.default_rng(0).choice(len(us), size=min(len(us), 60_000), replace=False)
-        z = depth[vs[sub], us[sub]].astype(float)
-        pts = np.stack([(us[sub] - K[0, 2]) / K[0, 0] * z, (vs[sub] - K[1, 2]) / K[1, 1] * z, z], axis=1)
+        pts = deproject_pixels(us[sub], vs[sub], depth[vs[sub], us[sub]], K)
         d, _ = cKDTree(pts).query(tc[keep], distance_upper_bound=visible)
         idx = np.nonzero(keep)[0]
         keep[idx[~np.isfinite(d)]] = False
@@ -181,7 +195,7 @@ def _candidates(depth: np.ndarray, seg: np.ndarray, K: np.ndarray, grasp_t: np.n
         pick.append(idx_fg[rng.choice(len(idx_fg), size=min(n // 2, len(idx_fg)), replace=False)])
     idx = np.unique(np.concatenate(pick))
     u, v = us[idx], vs[idx]
-    xyz = xyz_map(depth, K)[:, v, u].T
+    xyz = deproject_pixels(u, v, depth[v, u], K)
     kind = fg[idx].astype(np.int8)
     if len(grasp_t):
         d, _ = cKDTree(grasp_t).query(xyz, distance_upper_bound=alpha)
@@ -189,20 +203,19 @@ def _candidates(depth: np.ndarray, seg: np.ndarray, K: np.ndarray, grasp_t: np.n
     return np.stack([u, v], axis=1).astype(np.int16), kind
 
 
-def build_dataset(out_dir: str | os.PathLike, scenes: int = 200, views: int = 6, scenes_per_shard: int = 10,
-                  seed: int = 10_000, gripper: GripperSpec = PANDA, max_mu: float = 0.4,
+def build_dataset(out_dir: str | os.PathLike, render_scene: SceneRenderer, scenes: int = 200, views: int = 6,
+                  scenes_per_shard: int = 10, seed: int = 10_000, gripper: GripperSpec = PANDA, max_mu: float = 0.4,
                   object_limit: int | None = None, cache_dir: str | None = None, width: int = 640,
                   height: int = 360, progress: bool = True, worker: tuple[int, int] = (0, 1),
                   label_protocol: str = "graspnet") -> dict[str, Any]:
-    """Render and label ``scenes`` training scenes (``views`` cameras each) into shards; resumable.
+    """Render (with ``render_scene``, a :class:`SceneRenderer`) and label ``scenes`` training scenes (``views``
+    cameras each) into shards; resumable.
 
     Scene i uses env seed ``seed + i`` (the test sets use hashed seeds, so they never coincide) and
     draws its objects from :func:`training_object_pool`. ``worker=(k, n)`` builds only the shards s with
     s % n == k (run n processes side by side). ``label_protocol``: see :func:`_scene_labels`. Returns a
     summary with images/s."""
     from tqdm import tqdm
-
-    from envs.datasets import render_clutter_scene
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -235,7 +248,7 @@ def build_dataset(out_dir: str | os.PathLike, scenes: int = 200, views: int = 6,
         n_img = 0
         for i in range(lo, hi):
             rng = np.random.default_rng(seed + i)
-            scene = render_clutter_scene(pool, seed + i, lambda r, c: train_camera_poses(r, c, views), width, height)
+            scene = render_scene(pool, seed + i, lambda r, c: train_camera_poses(r, c, views), width, height)
             world = _scene_labels(scene, gripper, max_mu, cache_dir, label_protocol)
             for v in range(len(scene["K"])):
                 t, R, w, sc = _view_labels(world, scene["depth"][v], scene["K"][v], scene["T_world_cam"][v])

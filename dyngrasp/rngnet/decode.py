@@ -15,8 +15,8 @@ from scipy.spatial import cKDTree
 from .. import kernels
 from ..grasps import GraspSet
 from ..grippers import GripperSpec
+from ..pointcloud import voxel_filter
 from .anchors import THETA_BINS
-from .patches import voxel_down
 
 __all__ = ["decode", "collision_free", "box_free"]
 
@@ -99,7 +99,7 @@ def collision_free(grasps: GraspSet, points: np.ndarray, gripper: GripperSpec, v
         return np.zeros(0, dtype=bool)
     cloud = np.asarray(points, dtype=float).reshape(-1, 3)
     if voxel > 0:
-        cloud = voxel_down(cloud, voxel)
+        cloud = voxel_filter(cloud, voxel)
     if len(cloud) == 0:
         return np.zeros(len(grasps), dtype=bool)
     return box_free(cloud, grasps.translations, grasps.rotations, grasps.widths, float(np.mean(grasps.depths)),

@@ -18,6 +18,7 @@ import torch
 from ..geometry import RGBDFrame
 from ..grasps import GraspSet
 from ..grippers import PANDA, GripperSpec
+from ..pointcloud import voxel_cloud
 from .decode import collision_free, decode
 from .model import CHECKPOINT_FORMAT, ModelConfig, RNGNet
 from .onnx_export import OUTPUTS, FlatRNGNet, export_onnx, ort_session
@@ -28,7 +29,6 @@ from .patches import (
     gather_patches,
     lift_pixels,
     residual_noise,
-    scene_cloud,
     uniform_centres,
 )
 
@@ -295,7 +295,7 @@ class RNGNetDetector:
 
     def _cloud(self, depth: np.ndarray, K: np.ndarray) -> np.ndarray:
         """The voxel cloud (camera frame) of the whole frame at w_ref / 12: centre sampling and collision check."""
-        return scene_cloud(depth, K, self.gripper.w_ref / 12.0)
+        return voxel_cloud(depth, K, self.gripper.w_ref / 12.0)
 
     def _centres(self, depth: np.ndarray, K: np.ndarray, mask: np.ndarray | None, noise: float,
                  cloud: np.ndarray | None) -> np.ndarray:

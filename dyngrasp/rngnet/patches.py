@@ -1,8 +1,9 @@
 """Patch centres and depth-adaptive NGS patches.
 
-Images are (H, W) OpenCV-style (u = column, v = row); the camera frame is x right, y down,
-z forward (metres). A patch is an (S, S) resampling of the square region of metric side
-``PATCH_SIDE_RATIO * w_ref`` (0.2 m for w_ref = 0.06 m) centred on a 3-D point, laid out like the
+Images are (H, W) OpenCV-style (u = column, v = row); the camera frame is x right, y down, z forward
+(metres); pixels are lifted and projected as :mod:`dyngrasp.pointcloud` states (pixel (u, v) is the point on
+the ray through its centre (u + 0.5, v + 0.5)). A patch is an (S, S) resampling of the square region of
+metric side ``PATCH_SIDE_RATIO * w_ref`` (0.2 m for w_ref = 0.06 m) centred on a 3-D point, laid out like the
 image (rows = v). Channels: RGB in [0, 1], then XYZ normalised into the Normalized Grasp Space:
 (P - centre) / w_ref on pixels with a depth reading, 0 elsewhere.
 """
@@ -15,11 +16,10 @@ import torch
 import torch.nn.functional as F
 
 from .. import kernels
-from ..detection.heuristic import refine_plane
+from ..pointcloud import deproject_pixels, fit_plane, organized_cloud, voxel_cloud
 
 __all__ = ["PATCH_SIDE_RATIO", "xyz_map", "source_map", "lift_pixels", "extract_patches", "gather_patches",
-           "uniform_centres", "fps", "foreground_centres", "project_points", "estimate_depth_noise", "denoise_depth",
-           "residual_noise", "strided_points", "scene_cloud", "voxel_down"]
+           "uniform_centres", "fps", "foreground_centres", "estimate_depth_noise", "denoise_depth", "residual_noise"]
 
 PATCH_SIDE_RATIO = 10.0 / 3.0  # metric patch side / w_ref (0.2 m at w_ref = 0.06 m)
 NOISE_FLOOR = 1e-3  # m: depth noise below this is left alone by denoise_depth (a clean render estimates as 0)
@@ -27,14 +27,10 @@ RANSAC_POINTS = 4000  # plane hypotheses are scored on at most this many points 
 
 
 def xyz_map(depth: np.ndarray, K: np.ndarray) -> np.ndarray:
-    """(3, H, W) camera-frame coordinates (m) of every pixel; 0 where depth is 0."""
-    h, w = depth.shape
-    u = np.arange(w, dtype=np.float32)[None, :]
-    v = np.arange(h, dtype=np.float32)[:, None]
-    z = depth.astype(np.float32)
-    x = (u - K[0, 2]) / K[0, 0] * z
-    y = (v - K[1, 2]) / K[1, 1] * z
-    return np.stack([x, y, z]).astype(np.float32)
+    """(3, H, W) float32 camera-frame coordinates (m) of every pixel (:func:`dyngrasp.pointcloud.organized_cloud`
+    of the depth as float32, as :func:`gather_patches` reads it); 0 where there is no reading."""
+    cloud = organized_cloud(np.asarray(depth, dtype=np.float32), K)
+    return np.ascontiguousarray(np.moveaxis(cloud, 2, 0), dtype=np.float32)
 
 
 def source_map(rgb: np.ndarray, depth: np.ndarray, K: np.ndarray) -> torch.Tensor:
@@ -44,8 +40,9 @@ def source_map(rgb: np.ndarray, depth: np.ndarray, K: np.ndarray) -> torch.Tenso
 
 
 def lift_pixels(depth: np.ndarray, K: np.ndarray, uv: np.ndarray, window: int = 8) -> np.ndarray:
-    """(N, 3) camera points of pixels uv (N, 2) (u, v); a pixel without depth takes the median depth of
-    the valid pixels in a +-window box, or of the whole image if that box is empty too."""
+    """(N, 3) camera points of pixels uv (N, 2) (integer column u, row v; rounded and clipped into the image);
+    a pixel without depth takes the median depth of the valid pixels in a +-window box, or of the whole image if
+    that box is empty too."""
     uv = np.asarray(uv, dtype=float).reshape(-1, 2)
     h, w = depth.shape
     ui = np.clip(np.round(uv[:, 0]).astype(int), 0, w - 1)
@@ -59,16 +56,7 @@ def lift_pixels(depth: np.ndarray, K: np.ndarray, uv: np.ndarray, window: int = 
             valid_all = depth[depth > 0]
             fallback = float(np.median(valid_all)) if len(valid_all) else 0.0
         z[i] = float(np.median(vals)) if len(vals) else fallback
-    x = (uv[:, 0] - K[0, 2]) / K[0, 0] * z
-    y = (uv[:, 1] - K[1, 2]) / K[1, 1] * z
-    return np.stack([x, y, z], axis=1)
-
-
-def project_points(points: np.ndarray, K: np.ndarray) -> np.ndarray:
-    """(N, 2) pixel coordinates (u, v) of camera points (N, 3) with z > 0."""
-    p = np.asarray(points, dtype=float).reshape(-1, 3)
-    z = np.maximum(p[:, 2], 1e-9)
-    return np.stack([K[0, 0] * p[:, 0] / z + K[0, 2], K[1, 1] * p[:, 1] / z + K[1, 2]], axis=1)
+    return deproject_pixels(ui, vi, z, K)
 
 
 def extract_patches(source: torch.Tensor, K: np.ndarray, centres: torch.Tensor, w_ref: torch.Tensor | float,
@@ -94,8 +82,10 @@ def extract_patches(source: torch.Tensor, K: np.ndarray, centres: torch.Tensor, 
     w_ref = torch.as_tensor(w_ref, dtype=torch.float32).expand(m)
     fx, fy = float(K[0, 0]), float(K[1, 1])
     z = torch.clamp(c[:, 2], min=1e-3)
-    uc = fx * c[:, 0] / z + float(K[0, 2])
-    vc = fy * c[:, 1] / z + float(K[1, 2])
+    # the centre's image coordinates less half a pixel: grid_sample(align_corners=True) puts pixel i at i, and
+    # its nearest pixel to continuous coordinate c is round(c - 0.5) = floor(c), the pixel holding c
+    uc = fx * c[:, 0] / z + (float(K[0, 2]) - 0.5)
+    vc = fy * c[:, 1] / z + (float(K[1, 2]) - 0.5)
     side = PATCH_SIDE_RATIO * w_ref * fx / z if adaptive else torch.full((m,), float(fixed_side_px))
     lin = (torch.arange(size, dtype=torch.float32) / (size - 1) - 0.5)
     du = lin[None, None, :].expand(m, size, size) * side[:, None, None]  # columns
@@ -141,8 +131,8 @@ def gather_patches(rgb: np.ndarray, depth: np.ndarray, K: np.ndarray, centres: n
     h, w = depth.shape
     fx, fy = np.float32(K[0, 0]), np.float32(K[1, 1])
     z = np.maximum(c[:, 2], np.float32(1e-3))
-    uc = fx * c[:, 0] / z + np.float32(K[0, 2])
-    vc = fy * c[:, 1] / z + np.float32(K[1, 2])
+    uc = fx * c[:, 0] / z + np.float32(K[0, 2] - 0.5)  # as extract_patches: in pixel-index space
+    vc = fy * c[:, 1] / z + np.float32(K[1, 2] - 0.5)
     side = (np.float32(PATCH_SIDE_RATIO) * np.float32(w_ref) * fx / z if adaptive
             else np.full(m, fixed_side_px, np.float32))
     lin = np.arange(size, dtype=np.float32) / np.float32(size - 1) - np.float32(0.5)
@@ -170,9 +160,10 @@ def gather_patches(rgb: np.ndarray, depth: np.ndarray, K: np.ndarray, centres: n
         np.divide(col[..., ch], np.float32(255.0), out=out[:, ch])
         if clipped:
             out[:, ch] *= inside
-    # camera coordinates as xyz_map computes them (float64, then float32), the factors per column / row
-    x = ((iu.astype(np.float32) - K[0, 2]) / K[0, 0] * zz).astype(np.float32)
-    y = ((iv.astype(np.float32) - K[1, 2]) / K[1, 1] * zz).astype(np.float32)
+    # camera coordinates as xyz_map computes them ((i + 0.5 - c) z / f in float64, then float32), the numerators
+    # per column / row
+    x = ((iu + 0.5 - K[0, 2]) * zz / K[0, 0]).astype(np.float32)
+    y = ((iv + 0.5 - K[1, 2]) * zz / K[1, 1]).astype(np.float32)
     valid = zz > 0
     wr = np.float32(w_ref) if centred else np.float32(1)
     ref = c if centred else np.zeros_like(c)
@@ -214,102 +205,6 @@ def denoise_depth(depth: np.ndarray, sigma: float) -> np.ndarray:
     f = cv2.medianBlur(cv2.medianBlur(d, 5), 5)
     f = cv2.bilateralFilter(f, 9, 3.0 * sigma / 5.0, 3.0)
     return np.where(valid & (f > 0), f, 0).astype(np.float32)
-
-
-def strided_points(depth: np.ndarray, K: np.ndarray, stride: int = 1, mask: np.ndarray | None = None) -> np.ndarray:
-    """(N, 3) camera points of every ``stride``-th pixel (rows and columns) with depth (inside ``mask``), lifted
-    like :func:`xyz_map` (pixel (u, v) at x = (u - cx) z / fx)."""
-    d = np.asarray(depth)[::stride, ::stride]
-    ok = d > 0
-    if mask is not None:
-        ok &= np.asarray(mask, dtype=bool)[::stride, ::stride]
-    vs, us = np.nonzero(ok)
-    z = d[vs, us].astype(float)
-    us, vs = us * stride, vs * stride
-    return np.stack([(us - K[0, 2]) / K[0, 0] * z, (vs - K[1, 2]) / K[1, 1] * z, z], axis=1)
-
-
-def scene_cloud(depth: np.ndarray, K: np.ndarray, voxel: float, mask: np.ndarray | None = None) -> np.ndarray:
-    """The voxel-filtered cloud (M, 3) of the pixels with depth (inside ``mask``): every pixel is lifted (a
-    stride of 2 lost 1-2 AP through the collision check's point counts) and voxel cells keep their centroid.
-    ``voxel_down(strided_points(depth, K, 1, mask), voxel)`` (the same values), without the (N, 3) point array:
-    the coordinates are lifted straight into rows, x and y from per-column / per-row factors. With Numba, the
-    compiled :func:`dyngrasp.kernels.voxel_cloud` (the same cells and order)."""
-    if kernels.ENABLED:
-        return kernels.voxel_cloud(depth, K, voxel, mask)
-    d = np.asarray(depth)
-    h, w = d.shape
-    ok = d > 0
-    if mask is not None:
-        ok &= np.asarray(mask, dtype=bool)
-    z = d.astype(float)
-    # (u - cx) / fx * z as strided_points computes it: the factor is the same float64 for every pixel of a column
-    x = ((np.arange(w) - K[0, 2]) / K[0, 0])[None, :] * z
-    y = ((np.arange(h) - K[1, 2]) / K[1, 1])[:, None] * z
-    q = np.empty((3, int(np.count_nonzero(ok))))
-    if len(q[0]) == ok.size:
-        q[0], q[1], q[2] = x.reshape(-1), y.reshape(-1), z.reshape(-1)
-    else:
-        flat = ok.reshape(-1)
-        for k, c in enumerate((x, y, z)):
-            q[k] = c.reshape(-1)[flat]
-    return _voxel_rows(q, voxel)
-
-
-def voxel_down(points: np.ndarray, voxel: float) -> np.ndarray:
-    """Centroids (M, 3) of the points in each occupied ``voxel`` (m) cell, in the order of the cells' flat keys:
-    the same cells, centroids and order as the heuristic detector's voxel filter. Faster on points in image
-    order (as :func:`strided_points` gives them): runs of consecutive points in one cell are summed first, so
-    the sort sees one key per run."""
-    if len(points) == 0:
-        return np.zeros((0, 3))
-    return _voxel_rows(np.ascontiguousarray(np.asarray(points, dtype=float).T), voxel)  # (3, N): fast row reductions
-
-
-def _voxel_rows(q: np.ndarray, voxel: float) -> np.ndarray:
-    """:func:`voxel_down` of the points in the rows of ``q`` (3, N) float64 (C-contiguous)."""
-    n = q.shape[1]
-    if n == 0:
-        return np.zeros((0, 3))
-    # integer-valued float64 keys (exact below 2**53): floor(q / voxel) - its minimum, as int64 would give
-    keys = np.divide(q, voxel)
-    np.floor(keys, out=keys)
-    span = []
-    for k in range(3):  # row by row: much faster than broadcasting a (3, 1) column
-        keys[k] -= keys[k].min()
-        span.append(keys[k].max() + 1)
-    flat = keys[0]
-    flat *= span[1]
-    flat += keys[1]
-    flat *= span[2]
-    flat += keys[2]
-    starts = np.flatnonzero(np.concatenate([[True], flat[1:] != flat[:-1]]))
-    run_sums = np.add.reduceat(q, starts, axis=1)
-    run_counts = np.diff(np.append(starts, n))
-    inv = _rank(flat[starts].astype(np.int64))
-    m = int(inv.max()) + 1
-    counts = np.bincount(inv, weights=run_counts, minlength=m)
-    sums = np.stack([np.bincount(inv, weights=run_sums[k], minlength=m) for k in range(3)], axis=1)
-    return sums / counts[:, None]
-
-
-def _rank(keys: np.ndarray) -> np.ndarray:
-    """``np.unique(keys, return_inverse=True)[1]`` of int64 keys >= 0: the index of each key among the sorted
-    distinct keys. When the keys and their positions fit in 63 bits together, one (SIMD) value sort of
-    key * 2**b + position replaces the arg-sort."""
-    n = len(keys)
-    b = max(int(n - 1).bit_length(), 1)
-    if n == 0 or int(keys.max()) >= 1 << (62 - b):
-        return np.unique(keys, return_inverse=True)[1].reshape(-1)
-    packed = np.sort((keys << b) | np.arange(n, dtype=np.int64))
-    order = packed & ((1 << b) - 1)
-    s = packed >> b
-    new = np.empty(n, dtype=bool)
-    new[0] = True
-    np.not_equal(s[1:], s[:-1], out=new[1:])
-    inv = np.empty(n, dtype=np.int64)
-    inv[order] = np.cumsum(new) - 1
-    return inv
 
 
 def _valid_pixels(depth: np.ndarray, mask: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
@@ -361,37 +256,6 @@ def fps(points: np.ndarray, n: int, rng: np.random.Generator) -> np.ndarray:
     return out
 
 
-def _dominant_plane(pts: np.ndarray, rng: np.random.Generator, thresh: float = 0.005,
-                    iters: int = 80) -> tuple[np.ndarray, float] | None:
-    """:func:`dyngrasp.detection.heuristic.dominant_plane` (the same random draws, arithmetic, hypotheses and
-    plane) with the Python loop cut to one matrix-vector product per hypothesis: the normals are formed together
-    and the inliers of all hypotheses counted together. With Numba the counts come from
-    :func:`dyngrasp.kernels.plane_counts` (the same up to a rounding at the threshold)."""
-    if len(pts) < 50:
-        return None
-    tri = rng.integers(0, len(pts), (iters, 3))
-    pa, pb, pc = pts[tri[:, 0]], pts[tri[:, 1]], pts[tri[:, 2]]
-    normals = np.cross(pb - pa, pc - pa)  # row by row the same as one cross at a time
-    nn = np.array([np.linalg.norm(v) for v in normals])
-    good = nn >= 1e-9
-    normals[good] /= nn[good, None]
-    if kernels.ENABLED:
-        counts = kernels.plane_counts(pts, normals, np.einsum("ij,ij->i", normals, pa), thresh)
-    else:
-        dist = np.empty((iters, len(pts)))
-        for i in range(iters):  # the same matrix-vector products (a (N, 3) x (3, K) product may round differently)
-            np.matmul(pts, normals[i], out=dist[i])
-            dist[i] -= normals[i] @ pa[i]
-        np.abs(dist, out=dist)
-        counts = np.count_nonzero(dist < thresh, axis=1)
-    counts[~good] = -1
-    ib = int(np.argmax(counts))  # the first best, as the strict '>' of the sequential search
-    best_n = int(counts[ib])
-    if best_n <= 0 or best_n < 0.15 * len(pts):
-        return None
-    return refine_plane(pts, normals[ib].copy(), -float(normals[ib] @ pa[ib]), thresh)
-
-
 def foreground_centres(depth: np.ndarray, K: np.ndarray, mask: np.ndarray | None, n: int,
                        rng: np.random.Generator, scale: float = 0.06, noise: float = 0.0,
                        cloud: np.ndarray | None = None) -> np.ndarray:
@@ -401,17 +265,17 @@ def foreground_centres(depth: np.ndarray, K: np.ndarray, mask: np.ndarray | None
     its gripper gives the same (scaled) centres. ``noise`` (m): the depth noise left in ``depth``; the inlier
     distance and the margin grow to 4 and 6 times it, so noise on the table is not taken for foreground (on
     the similar test scenes at sigma 0.02 m: AP 18.2 with 2 and 3 times, 22.8 with 4 and 6, 14.6 with 6 and 9).
-    RANSAC scores its hypotheses on at most RANSAC_POINTS of the voxel cloud. ``cloud``: that voxel cloud
-    (:func:`scene_cloud`), when the caller already has it."""
+    RANSAC (:func:`dyngrasp.pointcloud.fit_plane`) scores its hypotheses on at most RANSAC_POINTS of the voxel
+    cloud. ``cloud``: that voxel cloud (:func:`dyngrasp.pointcloud.voxel_cloud`), when the caller already has it."""
     voxel = scale / 12.0
     inlier, margin = max(scale / 12.0, 4.0 * noise), max(scale / 7.5, 6.0 * noise)
     if cloud is None:
-        cloud = scene_cloud(depth, K, voxel, mask)
+        cloud = voxel_cloud(depth, K, voxel, mask)
     pts = cloud
     if len(pts) == 0:
         return np.zeros((0, 3))
     sub = pts if len(pts) <= RANSAC_POINTS else pts[rng.choice(len(pts), RANSAC_POINTS, replace=False)]
-    plane = _dominant_plane(sub, rng, inlier)
+    plane = fit_plane(sub, rng, inlier)
     if plane is not None:
         fg = pts[pts @ plane[0] + plane[1] > margin]
         pts = fg if len(fg) else pts

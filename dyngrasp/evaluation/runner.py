@@ -1,0 +1,150 @@
+"""Running a detector over the test scenes: the frames it sees (:func:`scene_frame`, with the optional stereo
+sensor model and depth noise), one scene (:func:`eval_scene`) and a split (:func:`eval_split`), scored by the
+metric of :mod:`dyngrasp.evaluation.ap`.
+
+The scenes come from a :class:`SceneSource` the caller passes in: this module never builds or loads scenes
+itself (the composition root's :class:`dyngrasp.app.scene_sources.CachedTestScenes` wraps ``envs.datasets``).
+A scene is a dict of the layout of ``envs.datasets.build_test_scene``: ``rgb`` (V, H, W, 3), ``depth`` (V, H, W),
+``K`` (V, 3, 3), ``T_world_cam`` (V, 4, 4), ``T_world_obj`` (M, 4, 4), ``object_catalogue`` (M,), ``seed``.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+import typing
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+
+from ..geometry import RGBDFrame
+from ..sensor_model import SENSORS, stereo_depth
+from .ap import MU_LIST, TOP_K, eval_image, summarize_accuracy
+from .protocols import DEFAULT_PROTOCOL, Protocol, get_protocol
+
+__all__ = ["SceneSet", "SceneSource", "scene_frame", "noisy_frame", "sensor_frame", "eval_scene", "eval_split"]
+
+
+class SceneSet(typing.Protocol):
+    """The first scenes of one split: ``len(s)`` of them, ``s[i]`` a scene dict (see the module doc); ``views``,
+    ``width`` and ``height`` are how they were rendered and ``fingerprint`` names the code and data that built
+    them (a result records it)."""
+
+    fingerprint: str
+    views: int
+    width: int
+    height: int
+
+    def __len__(self) -> int: ...
+
+    def __getitem__(self, i: int) -> dict[str, Any]: ...
+
+
+class SceneSource(typing.Protocol):
+    """Where :func:`eval_split` gets its scenes."""
+
+    def splits(self, split: str) -> tuple[str, ...]:
+        """The splits ``split`` names (``all``: every test split); ``ValueError`` for an unknown one."""
+        ...
+
+    def scene_set(self, split: str, scenes: int) -> SceneSet:
+        """The first ``scenes`` scenes of one split."""
+        ...
+
+
+def scene_frame(scene: dict[str, Any], view: int) -> RGBDFrame:
+    """The RGB-D frame of image ``view`` of a test scene."""
+    return RGBDFrame(scene["rgb"][view], scene["depth"][view], scene["K"][view], scene["T_world_cam"][view])
+
+
+def noisy_frame(frame: RGBDFrame, sigma: float, seed: int) -> RGBDFrame:
+    """``frame`` with Gaussian depth noise of ``sigma`` m on its valid pixels (seeded; 0 stays 0)."""
+    if sigma <= 0:
+        return frame
+    rng = np.random.default_rng(seed)
+    d = frame.depth.astype(np.float32)
+    valid = d > 0
+    d = np.where(valid, d + rng.normal(0.0, sigma, d.shape).astype(np.float32), 0.0)
+    return RGBDFrame(frame.rgb, np.maximum(d, 0.0).astype(np.float32), frame.K, frame.T_world_cam, frame.stamp)
+
+
+def sensor_frame(frame: RGBDFrame, sensor: str, seed: int) -> RGBDFrame:
+    """``frame`` as ``sensor`` sees it: ``ideal`` (unchanged) or ``stereo`` (the active-stereo camera model of
+    :mod:`dyngrasp.sensor_model`, seeded)."""
+    if sensor == "ideal":
+        return frame
+    if sensor != "stereo":
+        raise ValueError(f"sensor must be one of {', '.join(SENSORS)}, got {sensor!r}")
+    d = stereo_depth(frame.depth, frame.K, np.random.default_rng([seed, 7]), rgb=frame.rgb)
+    return RGBDFrame(frame.rgb, d, frame.K, frame.T_world_cam, frame.stamp)
+
+
+def eval_scene(detector: Any, scene: dict[str, Any], views: Sequence[int] | None = None,
+               protocol: str | Protocol = DEFAULT_PROTOCOL, depth_noise: float = 0.0,
+               sensor: str = "ideal") -> tuple[np.ndarray, float]:
+    """Accuracy arrays (V, 50, 6) of ``detector`` on the views of one scene and the seconds spent in ``detect``.
+
+    A detector with ``set_scene`` (the oracle) is given the scene's ground-truth object poses
+    ``{object index: (catalogue name, T_world_obj 4x4)}`` before each view. depth_noise: sigma (m) of
+    Gaussian noise added to the depth the detector sees (seeded by scene seed and view). sensor: ``ideal`` or
+    ``stereo`` (:func:`sensor_frame`, applied before the noise)."""
+    views = range(len(scene["T_world_cam"])) if views is None else views
+    out, t_det = [], 0.0
+    for v in views:
+        if hasattr(detector, "set_scene"):
+            detector.set_scene({i: (str(n), np.asarray(T)) for i, (n, T) in
+                                enumerate(zip(scene["object_catalogue"], scene["T_world_obj"]))})
+        t0 = time.perf_counter()
+        seed = int(scene["seed"]) * 16 + v
+        grasps = detector.detect(noisy_frame(sensor_frame(scene_frame(scene, v), sensor, seed), depth_noise, seed))
+        t_det += time.perf_counter() - t0
+        if grasps.frame != "camera":
+            raise ValueError(f"{type(detector).__name__}.detect returned frame={grasps.frame!r}; expected 'camera'")
+        out.append(eval_image(grasps, scene, v, protocol=protocol))
+    return np.stack(out) if out else np.zeros((0, TOP_K, len(MU_LIST))), t_det
+
+
+def eval_split(detector: Any, split: str, scenes: int = 30, *, source: SceneSource,
+               protocol: str | Protocol = DEFAULT_PROTOCOL, progress: bool = True, depth_noise: float = 0.0,
+               sensor: str = "ideal") -> dict[str, Any]:
+    """GraspNet-style AP of ``detector`` (an object with ``detect``, e.g. from
+    :func:`dyngrasp.detection.registry.make_detector`) on the first ``scenes`` scenes of ``split`` from ``source``
+    (a :class:`SceneSource`; the test splits ``seen``/``similar``/``novel``, ``all`` = the three together, or
+    ``val``).
+
+    Returns ``detector``, ``split``, ``scenes``, ``images``, ``AP``, ``AP0.8``, ``AP0.4`` (percent), ``AP_mu``
+    (percent per mu), ``views``, ``resolution`` ([width, height]), ``protocol``, ``depth_noise``, ``sensor``,
+    ``testset`` (the scene fingerprint per split), ``per_scene`` (split, index, seed, images, AP, AP0.8, AP0.4,
+    ``detect_s``), ``wall_time_s`` and ``detect_time_s``."""
+    from tqdm import tqdm
+
+    if isinstance(detector, str) or not hasattr(detector, "detect"):
+        raise TypeError(f"eval_split takes a detector object with detect(frame), got {detector!r}; make one with "
+                        "dyngrasp.detection.registry.make_detector")
+    name = getattr(detector, "name", type(detector).__name__)
+    protocol = get_protocol(protocol)
+    splits = source.splits(split)
+    jobs = [(s, i) for s in splits for i in range(scenes)]
+    sets = {s: source.scene_set(s, scenes) for s in splits}
+    first = sets[splits[0]]
+    t0 = time.perf_counter()
+    accs, per_scene, t_det = [], [], 0.0
+    bar = tqdm(jobs, desc=f"AP {name} {split}", unit="scene", disable=not progress, file=sys.stderr,
+               dynamic_ncols=True)
+    for s, i in bar:
+        scene = sets[s][i]
+        acc, td = eval_scene(detector, scene, protocol=protocol, depth_noise=depth_noise, sensor=sensor)
+        t_det += td
+        accs.append(acc)
+        summ = summarize_accuracy(acc)
+        per_scene.append({"split": s, "index": i, "seed": int(scene["seed"]), "images": len(acc),
+                          "AP": summ["AP"], "AP0.8": summ["AP0.8"], "AP0.4": summ["AP0.4"], "detect_s": td})
+        bar.set_postfix(AP=f"{summarize_accuracy(np.concatenate(accs))['AP']:.1f}")
+    allacc = np.concatenate(accs) if accs else np.zeros((0, TOP_K, len(MU_LIST)))
+    summ = summarize_accuracy(allacc)
+    return {"detector": name, "split": split, "scenes": len(jobs), "images": int(len(allacc)),
+            "AP": summ["AP"], "AP0.8": summ["AP0.8"], "AP0.4": summ["AP0.4"], "AP_mu": summ["AP_mu"],
+            "views": first.views, "resolution": [first.width, first.height], "protocol": protocol.name,
+            "depth_noise": depth_noise, "sensor": sensor, "testset": {s: sets[s].fingerprint for s in splits},
+            "per_scene": per_scene, "wall_time_s": time.perf_counter() - t0, "detect_time_s": t_det}
