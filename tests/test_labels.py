@@ -212,8 +212,11 @@ def test_cache_hit_and_key(cache):
     b = object_labels(cyl, cache_dir=cache, **FAST)
     t_hit = time.perf_counter() - t0
     assert t_hit < t_build / 3
-    for f in ("points", "point_idx", "view_idx", "angle_idx", "depth_idx", "mu", "widths"):
+    # a fresh computation gives the numbers a cache hit gives (results must not depend on a warm cache)
+    for f in ("points", "normals", "views", "angles", "depths", "point_idx", "view_idx", "angle_idx", "depth_idx",
+              "mu", "widths"):
         np.testing.assert_array_equal(getattr(a, f), getattr(b, f))
+        assert getattr(a, f).dtype == getattr(b, f).dtype, f
     # another gripper -> another key and other labels
     narrow = PANDA.scaled(0.6, "narrow")
     assert cached_path(cyl, narrow, cache, **FAST) != path

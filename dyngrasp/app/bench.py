@@ -7,12 +7,13 @@ depends only on its own job, whichever executor runs it and in whatever order.
 
 from __future__ import annotations
 
+import argparse
 import copy
 import json
 import re
 import sys
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any
@@ -20,7 +21,7 @@ from typing import Any
 import yaml
 
 from ..evaluation.stats import summarize
-from ..executors import ExecutorError, WorkerDied, run_jobs
+from ..executors import EXECUTORS, ExecutorError, WorkerDied, run_jobs
 from ..registry import OptionError
 from .jobs import EpisodeJob, JobError, run_episode
 
@@ -35,6 +36,8 @@ __all__ = [
     "parse_values",
     "merge_overrides",
     "RunOptions",
+    "add_executor_args",
+    "run_options_from_args",
 ]
 
 _NUMBER = re.compile(r"[-+]?(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?")
@@ -93,22 +96,23 @@ def parse_overrides(items: Sequence[str]) -> dict[str, Any]:
     return out
 
 
-def parse_policy_options(items: Sequence[str]) -> dict[str, Any]:
+def parse_policy_options(items: Sequence[str], what: str = "policy option",
+                         example: str = "grasp_source=planner") -> dict[str, Any]:
     """``["grasp_source=planner", "max_tilt_deg=15"]`` -> ``{"grasp_source": "planner", "max_tilt_deg": 15}``.
 
-    Each item is ``NAME=VALUE`` (a plain name, a YAML value, :func:`parse_value`). Raises
-    :class:`BenchError` for a malformed item or a name given twice; which names a policy takes
-    is checked by :func:`policies.make_policy`."""
+    Each item is ``NAME=VALUE`` (a plain name, a YAML value, :func:`parse_value`). Raises :class:`BenchError`
+    (naming ``what``) for a malformed item or a name given twice; which names a policy or detector takes is
+    checked by its registry (:data:`policies.POLICIES`, :data:`dyngrasp.detection.registry.DETECTORS`)."""
     out: dict[str, Any] = {}
     for item in items:
         key, sep, text = item.partition("=")
         key = key.strip()
         if not sep or not re.fullmatch(r"[A-Za-z_][A-Za-z0-9_]*", key):
-            raise BenchError(f"bad policy option {item!r}: expected NAME=VALUE, e.g. grasp_source=planner")
+            raise BenchError(f"bad {what} {item!r}: expected NAME=VALUE, e.g. {example}")
         if not text.strip():
-            raise BenchError(f"bad policy option {item!r}: no value after '='")
+            raise BenchError(f"bad {what} {item!r}: no value after '='")
         if key in out:
-            raise BenchError(f"bad policy option {item!r}: {key} is set more than once")
+            raise BenchError(f"bad {what} {item!r}: {key} is set more than once")
         out[key] = parse_value(text)
     return out
 
@@ -163,6 +167,28 @@ class RunOptions:
     threads: int = 1
     stream: str | None = None
     resume: bool = False
+
+
+def add_executor_args(p: argparse.ArgumentParser, positive_int: Callable[[str], int]) -> None:
+    """``--executor``, ``--workers``, ``--address``, ``--threads`` and ``--resume`` (bench, sweep, eval-ap)."""
+    p.add_argument("--executor", default="serial", choices=list(EXECUTORS),
+                   help="where the jobs run: serial (this process, default), process (a pool of worker processes) "
+                        "or ray (a local Ray cluster, or the one at --address; pip install 'dyngrasp[ray]')")
+    p.add_argument("--workers", type=positive_int, default=1, help="worker processes (process, ray; default 1)")
+    p.add_argument("--address", default=None, help="ray: join the cluster at this address (default: start one)")
+    p.add_argument("--threads", type=positive_int, default=1,
+                   help="torch threads per worker (default 1); pinned so that records do not depend on it")
+    p.add_argument("--resume", action="store_true",
+                   help="skip the jobs already in the stream next to --out (OUT.jsonl) and keep their records")
+
+
+def run_options_from_args(args: argparse.Namespace) -> RunOptions:
+    """The :class:`RunOptions` of parsed ``add_executor_args`` flags; the stream is OUT.jsonl beside ``--out``."""
+    out = getattr(args, "out", None)
+    if args.resume and not out:
+        raise BenchError("--resume needs --out: the records stream to OUT.jsonl as jobs finish")
+    stream = str(Path(out).with_suffix(".jsonl")) if out else None
+    return RunOptions(args.executor, args.workers, args.address, args.threads, stream, args.resume)
 
 
 def _check_request(env_id: str, policy_name: str, policy_options: dict[str, Any] | None) -> None:

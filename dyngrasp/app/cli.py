@@ -17,18 +17,17 @@ import json
 import re
 import sys
 from collections.abc import Sequence
-from pathlib import Path
 from typing import Any
 
-from ..executors import EXECUTORS
 from .bench import (
     BenchError,
-    RunOptions,
+    add_executor_args,
     parse_overrides,
     parse_policy_options,
     parse_values,
     plot_sweep,
     run_episodes,
+    run_options_from_args,
     run_sweep,
 )
 from .io import write_json
@@ -139,28 +138,7 @@ def _common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                    help="config override with a YAML value, repeatable: --set conveyor.speed=0.1")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
-    add_executor_args(p)
-
-
-def add_executor_args(p: argparse.ArgumentParser) -> None:
-    """``--executor``, ``--workers``, ``--address``, ``--threads`` and ``--resume`` (bench, sweep, eval-ap)."""
-    p.add_argument("--executor", default="serial", choices=list(EXECUTORS),
-                   help="where the jobs run: serial (this process, default), process (a pool of worker processes) "
-                        "or ray (a local Ray cluster, or the one at --address; pip install 'dyngrasp[ray]')")
-    p.add_argument("--workers", type=_positive_int, default=1, help="worker processes (process, ray; default 1)")
-    p.add_argument("--address", default=None, help="ray: join the cluster at this address (default: start one)")
-    p.add_argument("--threads", type=_positive_int, default=1,
-                   help="torch threads per worker (default 1); pinned so that records do not depend on it")
-    p.add_argument("--resume", action="store_true",
-                   help="skip the jobs already in the stream next to --out (OUT.jsonl) and keep their records")
-
-
-def _run_options(args: argparse.Namespace) -> RunOptions:
-    out = getattr(args, "out", None)
-    if args.resume and not out:
-        raise BenchError("--resume needs --out: the records stream to OUT.jsonl as jobs finish")
-    stream = str(Path(out).with_suffix(".jsonl")) if out else None
-    return RunOptions(args.executor, args.workers, args.address, args.threads, stream, args.resume)
+    add_executor_args(p, _positive_int)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -199,7 +177,7 @@ def _bench(args: argparse.Namespace) -> int:
     overrides = parse_overrides(args.overrides)
     options = parse_policy_options(args.policy_options)
     res = run_episodes(args.env, args.policy, args.episodes, args.seed, overrides, video=args.video,
-                       progress=not args.no_progress, policy_options=options, run=_run_options(args))
+                       progress=not args.no_progress, policy_options=options, run=run_options_from_args(args))
     print(format_report(res))
     if args.out:
         write_json(args.out, res)
@@ -212,7 +190,7 @@ def _sweep(args: argparse.Namespace) -> int:
     values = parse_values(args.values)
     options = parse_policy_options(args.policy_options)
     rows = run_sweep(args.env, args.policy, args.param, values, args.episodes, args.seed, overrides,
-                     progress=not args.no_progress, policy_options=options, run=_run_options(args))
+                     progress=not args.no_progress, policy_options=options, run=run_options_from_args(args))
     print(format_sweep(rows, args.param))
     plot = args.plot or f"sweep_{re.sub(r'[^A-Za-z0-9_.-]', '_', args.param)}.png"
     plot_sweep(rows, args.param, plot)

@@ -7,12 +7,17 @@
 from __future__ import annotations
 
 import argparse
+import json
+import sys
+from dataclasses import asdict, dataclass
 from typing import Any
 
 from ..detection.registry import DETECTORS, detector_config, make_detector
 from ..registry import OptionError
-from .bench import BenchError, parse_policy_options
+from .bench import BenchError, add_executor_args, parse_policy_options, run_options_from_args
 from .io import stdout_to_stderr, write_json
+from .jobs import JobError, pin_threads
+from .scene_sources import CachedTestScenes
 
 __all__ = ["add_parser", "eval_ap_command", "format_ap"]
 
@@ -27,6 +32,7 @@ def add_parser(sub: Any, _positive_int: Any) -> None:
     ap.add_argument("--seed", type=int, default=0, help="detector seed (random, heuristic)")
     ap.add_argument("--out", help="write the result (JSON) here")
     ap.add_argument("--no-progress", action="store_true", help="no progress bar")
+    add_executor_args(ap, _positive_int)
     ap.add_argument("--detector-arg", dest="detector_options", action="append", default=[], metavar="NAME=VALUE",
                     help="detector option with a YAML value, repeatable (the options of dyngrasp.detection.registry, "
                          "e.g. --detector-arg denoise=off); the flags below are short forms of rngnet's")
@@ -67,49 +73,136 @@ def format_ap(res: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
-def eval_ap_command(args: argparse.Namespace) -> int:
-    import time
+@dataclass(frozen=True)
+class APJob:
+    """One test scene of an AP run: the detector (name, options, seed, hand filter, torch threads), the scene
+    (split, index among the first ``scenes``) and how it is judged (protocol, depth noise, sensor)."""
 
-    from ..evaluation.runner import eval_split
-    from .scene_sources import CachedTestScenes
+    detector: str
+    detector_options: dict[str, Any]
+    seed: int
+    hand_filter: bool
+    split: str
+    index: int
+    scenes: int
+    protocol: str
+    depth_noise: float
+    sensor: str
+    threads: int = 1
 
-    t0 = time.perf_counter()
-    with stdout_to_stderr():  # PyBullet's banner
-        opts = parse_policy_options(args.detector_options)
-        for k, v in (("checkpoint", args.checkpoint), ("patch_size", args.patch_size), ("backend", args.backend),
-                     ("num_centers", args.num_centers), ("top_k", args.top_k), ("grasp_depth", args.grasp_depth)):
-            if v is not None:
-                if k in opts:
-                    raise BenchError(f"{k} is given both as --{k.replace('_', '-')} and as --detector-arg")
-                opts[k] = v
-        if args.depth_noise < 0:
-            raise BenchError(f"--depth-noise must be >= 0, got {args.depth_noise}")
+    def spec(self) -> str:
+        """What the worker's detector depends on, as text."""
+        return json.dumps([self.detector, self.detector_options, self.seed, self.hand_filter, self.threads],
+                          sort_keys=True, default=str)
+
+
+_DETECTOR: dict[str, Any] = {}
+
+
+def _detector(job: APJob) -> tuple[Any, dict[str, Any]]:
+    """The worker's detector for ``job`` (built once per specification) and its resolved configuration."""
+    spec = job.spec()
+    if spec not in _DETECTOR:
+        _DETECTOR.clear()
+        pin_threads(job.threads)
         try:
-            det = make_detector(args.detector, opts, seed=args.seed)
+            det = make_detector(job.detector, job.detector_options, seed=job.seed)
         except OptionError as e:
-            raise BenchError(str(e)) from None
-        config = detector_config(args.detector, det, opts)
-        if args.hand_filter:
+            raise JobError(str(e)) from None
+        pin_threads(job.threads)
+        config = {**detector_config(job.detector, det, job.detector_options), "hand_filter": job.hand_filter,
+                  "threads": job.threads}
+        if job.hand_filter:
             from ..detection.hand_filter import HandFilter
 
             det = HandFilter(det)
-        res = eval_split(det, args.split, scenes=args.scenes, source=CachedTestScenes(),
-                         progress=not args.no_progress, depth_noise=args.depth_noise, protocol=args.protocol,
-                         sensor=args.sensor)
-    res["detector"] = args.detector + ("+hand" if args.hand_filter else "")
-    res["detector_config"] = {**config, "hand_filter": bool(args.hand_filter)}
+        _DETECTOR[spec] = (det, config)
+    return _DETECTOR[spec]
+
+
+def run_ap_job(job: APJob) -> dict[str, Any]:
+    """The :func:`~dyngrasp.evaluation.runner.scene_record` of one scene, with the detector's resolved
+    configuration (``detector_config``)."""
+    from ..evaluation.runner import scene_record
+
+    det, config = _detector(job)
+    with stdout_to_stderr():  # PyBullet's banner, when the scene is built on first use
+        scene = CachedTestScenes().scene_set(job.split, job.scenes)[job.index]
+    rec = scene_record(det, scene, job.split, job.index, protocol=job.protocol, depth_noise=job.depth_noise,
+                       sensor=job.sensor)
+    return {**rec, "detector_config": config}
+
+
+def eval_ap_command(args: argparse.Namespace) -> int:
+    """``dyngrasp eval-ap``: one job per scene on the chosen executor; prints the table, writes the JSON."""
+    import time
+
+    from tqdm import tqdm
+
+    from ..evaluation.runner import split_summary
+    from ..executors import ExecutorError, WorkerDied, run_jobs
+
+    t0 = time.perf_counter()
+    opts = parse_policy_options(args.detector_options, what="detector option", example="denoise=off")
+    for k, v in (("checkpoint", args.checkpoint), ("patch_size", args.patch_size), ("backend", args.backend),
+                 ("num_centers", args.num_centers), ("top_k", args.top_k), ("grasp_depth", args.grasp_depth)):
+        if v is not None:
+            if k in opts:
+                raise BenchError(f"{k} is given both as --{k.replace('_', '-')} and as --detector-arg")
+            opts[k] = v
+    if args.depth_noise < 0:
+        raise BenchError(f"--depth-noise must be >= 0, got {args.depth_noise}")
+    try:
+        opts = asdict(DETECTORS.options(args.detector, opts))  # bad options fail here, before any worker starts
+    except OptionError as e:
+        raise BenchError(str(e)) from None
+    source = CachedTestScenes()
+    try:
+        splits = source.splits(args.split)
+    except ValueError as e:
+        raise BenchError(str(e)) from None
+    jobs = [APJob(args.detector, opts, args.seed, bool(args.hand_filter), s, i, args.scenes, args.protocol,
+                  float(args.depth_noise), args.sensor, args.threads) for s in splits for i in range(args.scenes)]
+    name = args.detector + ("+hand" if args.hand_filter else "")
+    header = {"command": "eval-ap", **{k: v for k, v in asdict(jobs[0]).items() if k not in ("split", "index")},
+              "split": args.split}
+    run = run_options_from_args(args)
+    bar = tqdm(total=len(jobs), desc=f"AP {name} {args.split}", unit="scene", disable=args.no_progress,
+               file=sys.stderr, dynamic_ncols=True)
+    done: list[float] = []
+
+    def tick(job: APJob, rec: dict[str, Any]) -> None:
+        done.append(rec["AP"])
+        bar.update(1)
+        bar.set_postfix(AP=f"{sum(done) / len(done):.1f}")
+
+    try:
+        records, info = run_jobs(run_ap_job, jobs, key=lambda j: f"{j.split}/{j.index}", executor=run.executor,
+                                 workers=run.workers, address=run.address, stream=run.stream, header=header,
+                                 resume=run.resume, on_result=tick)
+    except (JobError, ExecutorError, WorkerDied) as e:
+        raise BenchError(str(e)) from None
+    finally:
+        bar.close()
+    configs = [r.pop("detector_config") for r in records]
+    if any(c != configs[0] for c in configs):
+        raise BenchError("workers resolved the detector differently; pin its backend or install the same packages "
+                         "on every node")
+    sets = {s: source.scene_set(s, args.scenes) for s in splits}
+    res = split_summary(name, args.split, records, sets, protocol=args.protocol, depth_noise=float(args.depth_noise),
+                        sensor=args.sensor)
+    res["detector_config"] = configs[0]
     if args.split == "all":
         res["per_split"] = []
-        for sp in ("seen", "similar", "novel"):
+        for sp in splits:
             rows = [r for r in res["per_scene"] if r["split"] == sp]
             imgs = sum(r["images"] for r in rows)
             mean = {k: sum(r[k] * r["images"] for r in rows) / max(imgs, 1) for k in ("AP", "AP0.8", "AP0.4")}
             res["per_split"].append({"split": sp, "scenes": len(rows), "images": imgs, **mean})
-    res["wall_time_s"] = time.perf_counter() - t0
+    res["run"] = {**asdict(info), "wall_time_s": time.perf_counter() - t0}
+    res["wall_time_s"] = res["run"]["wall_time_s"]
     print(format_ap(res))
     if args.out:
         write_json(args.out, res)
         print(f"wrote {args.out}")
     return 0
-
-

@@ -23,7 +23,8 @@ from ..sensor_model import SENSORS, stereo_depth
 from .ap import MU_LIST, TOP_K, eval_image, summarize_accuracy
 from .protocols import DEFAULT_PROTOCOL, Protocol, get_protocol
 
-__all__ = ["SceneSet", "SceneSource", "scene_frame", "noisy_frame", "sensor_frame", "eval_scene", "eval_split"]
+__all__ = ["SceneSet", "SceneSource", "scene_frame", "noisy_frame", "sensor_frame", "eval_scene", "scene_record",
+           "split_summary", "eval_split"]
 
 
 class SceneSet(typing.Protocol):
@@ -105,13 +106,42 @@ def eval_scene(detector: Any, scene: dict[str, Any], views: Sequence[int] | None
     return np.stack(out) if out else np.zeros((0, TOP_K, len(MU_LIST))), t_det
 
 
+def scene_record(detector: Any, scene: dict[str, Any], split: str, index: int, *,
+                 protocol: str | Protocol = DEFAULT_PROTOCOL, depth_noise: float = 0.0,
+                 sensor: str = "ideal") -> dict[str, Any]:
+    """One scene's result: ``split``, ``index``, ``seed``, ``images``, ``AP``, ``AP0.8``, ``AP0.4``, ``detect_s`` and
+    ``acc`` (the accuracy arrays (V, 50, 6) of :func:`eval_scene`, as nested lists so that the record is JSON-able
+    and can come back from a worker)."""
+    acc, td = eval_scene(detector, scene, protocol=get_protocol(protocol), depth_noise=depth_noise, sensor=sensor)
+    summ = summarize_accuracy(acc)
+    return {"split": split, "index": int(index), "seed": int(scene["seed"]), "images": len(acc), "AP": summ["AP"],
+            "AP0.8": summ["AP0.8"], "AP0.4": summ["AP0.4"], "detect_s": td, "acc": acc.tolist()}
+
+
+def split_summary(name: str, split: str, records: Sequence[dict[str, Any]], sets: dict[str, SceneSet], *,
+                  protocol: str | Protocol = DEFAULT_PROTOCOL, depth_noise: float = 0.0,
+                  sensor: str = "ideal") -> dict[str, Any]:
+    """The AP of a split from its :func:`scene_record` s (in scene order): the dict of :func:`eval_split` without
+    the wall time."""
+    accs = [np.asarray(r["acc"], dtype=float).reshape(-1, TOP_K, len(MU_LIST)) for r in records]
+    allacc = np.concatenate(accs) if accs else np.zeros((0, TOP_K, len(MU_LIST)))
+    summ = summarize_accuracy(allacc)
+    first = sets[next(iter(sets))]
+    return {"detector": name, "split": split, "scenes": len(records), "images": int(len(allacc)),
+            "AP": summ["AP"], "AP0.8": summ["AP0.8"], "AP0.4": summ["AP0.4"], "AP_mu": summ["AP_mu"],
+            "views": first.views, "resolution": [first.width, first.height], "protocol": get_protocol(protocol).name,
+            "depth_noise": depth_noise, "sensor": sensor, "testset": {s: sets[s].fingerprint for s in sets},
+            "per_scene": [{k: v for k, v in r.items() if k != "acc"} for r in records],
+            "detect_time_s": float(sum(r["detect_s"] for r in records))}
+
+
 def eval_split(detector: Any, split: str, scenes: int = 30, *, source: SceneSource,
                protocol: str | Protocol = DEFAULT_PROTOCOL, progress: bool = True, depth_noise: float = 0.0,
                sensor: str = "ideal") -> dict[str, Any]:
     """GraspNet-style AP of ``detector`` (an object with ``detect``, e.g. from
     :func:`dyngrasp.detection.registry.make_detector`) on the first ``scenes`` scenes of ``split`` from ``source``
     (a :class:`SceneSource`; the test splits ``seen``/``similar``/``novel``, ``all`` = the three together, or
-    ``val``).
+    ``val``), in this process (``dyngrasp eval-ap --executor`` spreads the scenes over workers).
 
     Returns ``detector``, ``split``, ``scenes``, ``images``, ``AP``, ``AP0.8``, ``AP0.4`` (percent), ``AP_mu``
     (percent per mu), ``views``, ``resolution`` ([width, height]), ``protocol``, ``depth_noise``, ``sensor``,
@@ -127,24 +157,14 @@ def eval_split(detector: Any, split: str, scenes: int = 30, *, source: SceneSour
     splits = source.splits(split)
     jobs = [(s, i) for s in splits for i in range(scenes)]
     sets = {s: source.scene_set(s, scenes) for s in splits}
-    first = sets[splits[0]]
     t0 = time.perf_counter()
-    accs, per_scene, t_det = [], [], 0.0
+    records: list[dict[str, Any]] = []
     bar = tqdm(jobs, desc=f"AP {name} {split}", unit="scene", disable=not progress, file=sys.stderr,
                dynamic_ncols=True)
     for s, i in bar:
-        scene = sets[s][i]
-        acc, td = eval_scene(detector, scene, protocol=protocol, depth_noise=depth_noise, sensor=sensor)
-        t_det += td
-        accs.append(acc)
-        summ = summarize_accuracy(acc)
-        per_scene.append({"split": s, "index": i, "seed": int(scene["seed"]), "images": len(acc),
-                          "AP": summ["AP"], "AP0.8": summ["AP0.8"], "AP0.4": summ["AP0.4"], "detect_s": td})
-        bar.set_postfix(AP=f"{summarize_accuracy(np.concatenate(accs))['AP']:.1f}")
-    allacc = np.concatenate(accs) if accs else np.zeros((0, TOP_K, len(MU_LIST)))
-    summ = summarize_accuracy(allacc)
-    return {"detector": name, "split": split, "scenes": len(jobs), "images": int(len(allacc)),
-            "AP": summ["AP"], "AP0.8": summ["AP0.8"], "AP0.4": summ["AP0.4"], "AP_mu": summ["AP_mu"],
-            "views": first.views, "resolution": [first.width, first.height], "protocol": protocol.name,
-            "depth_noise": depth_noise, "sensor": sensor, "testset": {s: sets[s].fingerprint for s in splits},
-            "per_scene": per_scene, "wall_time_s": time.perf_counter() - t0, "detect_time_s": t_det}
+        records.append(scene_record(detector, sets[s][i], s, i, protocol=protocol, depth_noise=depth_noise,
+                                    sensor=sensor))
+        bar.set_postfix(AP=f"{np.mean([r['AP'] for r in records]):.1f}")
+    out = split_summary(name, split, records, sets, protocol=protocol, depth_noise=depth_noise, sensor=sensor)
+    out["wall_time_s"] = time.perf_counter() - t0
+    return out

@@ -37,6 +37,7 @@ import tempfile
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import trimesh
@@ -168,11 +169,21 @@ class ObjectLabels:
     @classmethod
     def load(cls, path: str | os.PathLike) -> ObjectLabels:
         with np.load(path, allow_pickle=False) as z:
-            meta = json.loads(str(z["meta"]))
-            mu = np.asarray(MU_LIST, dtype=np.float32)[z["mu_code"].astype(np.int64)]
-            return cls(z["points"], z["normals"], z["views"].astype(float), z["angles"].astype(float),
-                       z["depths"].astype(float), z["point_idx"], z["view_idx"], z["angle_idx"], z["depth_idx"],
-                       mu, z["widths"], meta["counts"], meta["key"], meta["source"], meta["gripper_key"])
+            return cls._from_arrays(z)
+
+    @classmethod
+    def _from_arrays(cls, z: Any) -> ObjectLabels:
+        meta = json.loads(str(z["meta"]))
+        mu = np.asarray(MU_LIST, dtype=np.float32)[z["mu_code"].astype(np.int64)]
+        return cls(z["points"], z["normals"], z["views"].astype(float), z["angles"].astype(float),
+                   z["depths"].astype(float), z["point_idx"], z["view_idx"], z["angle_idx"], z["depth_idx"],
+                   mu, z["widths"], meta["counts"], meta["key"], meta["source"], meta["gripper_key"])
+
+    def stored(self) -> ObjectLabels:
+        """These labels at the precision the cache stores them (float32 points, float16 widths, coded mu), so
+        that freshly computed labels and labels loaded from the cache are the same numbers: a run's results must
+        not depend on whether the cache was warm."""
+        return self._from_arrays(self._arrays())
 
 
 def _as_mesh(obj) -> tuple[trimesh.Trimesh, str]:
@@ -315,7 +326,7 @@ def object_labels(obj_or_mesh, gripper: GripperSpec = PANDA, cache_dir: str | os
     lab.key = key
     if use_cache:
         lab.save(path)
-    return lab
+    return lab.stored()
 
 
 def cached_path(obj_or_mesh, gripper: GripperSpec = PANDA, cache_dir: str | os.PathLike | None = None,
