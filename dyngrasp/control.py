@@ -80,6 +80,7 @@ from scipy.spatial.transform import Rotation
 
 from .panda import CARTESIAN_LIMITS
 from .registry import Registry
+from .validation import finite_vector, workspace_box
 
 __all__ = ["Controller", "Command", "ControlStatus", "Target", "Limits", "ControllerOptions",
            "RuckigInterceptController", "ProportionalController", "CONTROLLERS", "resolve_limits", "yaw_of",
@@ -129,15 +130,6 @@ def _quat_matrix(q: np.ndarray) -> np.ndarray:
 def _rz(a: float) -> np.ndarray:
     c, s = math.cos(a), math.sin(a)
     return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-
-
-def _vec(x: Any, n: int, what: str) -> np.ndarray:
-    a = np.asarray(x, dtype=float)
-    if a.shape != (n,):
-        raise ValueError(f"{what} must have shape ({n},), got {a.shape}")
-    if not np.isfinite(a).all():
-        raise ValueError(f"{what} must be finite, got {a.tolist()}")
-    return a.copy()
 
 
 def _rotation(r: Any, what: str) -> np.ndarray:
@@ -195,8 +187,8 @@ class Target:
     yaw_rate: float = 0.0
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "position", _vec(self.position, 3, "target position"))
-        object.__setattr__(self, "velocity", _vec(self.velocity, 3, "target velocity"))
+        object.__setattr__(self, "position", finite_vector(self.position, 3, "target position"))
+        object.__setattr__(self, "velocity", finite_vector(self.velocity, 3, "target velocity"))
         if self.rotation is not None:
             object.__setattr__(self, "rotation", _rotation(self.rotation, "target rotation"))
         yr = float(self.yaw_rate)
@@ -232,8 +224,8 @@ class Command:
     status: ControlStatus = field(default_factory=ControlStatus)
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "linear", _vec(self.linear, 3, "command linear velocity"))
-        object.__setattr__(self, "angular", _vec(self.angular, 3, "command angular velocity"))
+        object.__setattr__(self, "linear", finite_vector(self.linear, 3, "command linear velocity"))
+        object.__setattr__(self, "angular", finite_vector(self.angular, 3, "command angular velocity"))
 
     def to_action(self, vmax: float, wmax: float) -> np.ndarray:
         """The env's 7-D ``ee_twist`` action (float32): [linear / vmax (3), angular / wmax (3), +1 close / -1
@@ -350,17 +342,6 @@ def resolve_limits(options: ControllerOptions, vmax: float, wmax: float) -> Limi
                   rv, ra)
 
 
-def _workspace(workspace: Any) -> tuple[np.ndarray, np.ndarray]:
-    try:
-        lo, hi = workspace
-    except (TypeError, ValueError):
-        raise ValueError(f"workspace must be a (lo, hi) pair of (3,) corners, got {workspace!r}") from None
-    lo, hi = _vec(lo, 3, "workspace lo"), _vec(hi, 3, "workspace hi")
-    if np.any(lo > hi):
-        raise ValueError(f"workspace lo {lo.tolist()} must be <= hi {hi.tolist()} on every axis")
-    return lo, hi
-
-
 def _clip_to_box(position: np.ndarray, velocity: np.ndarray, lo: np.ndarray, hi: np.ndarray
                  ) -> tuple[np.ndarray, np.ndarray, bool]:
     """The target clipped into [lo, hi] and its velocity zeroed on the clipped axes (the clip's derivative)."""
@@ -435,7 +416,7 @@ class RuckigInterceptController:
         self.options = options = options if options is not None else ControllerOptions()
         self.dt = _positive(dt, "dt")
         self.vmax, self.wmax = _positive(vmax, "vmax"), _positive(wmax, "wmax")
-        self.lo, self.hi = _workspace(workspace)
+        self.lo, self.hi = workspace_box(workspace)
         self.limits = lim = resolve_limits(options, vmax, wmax)
         ones = np.ones(3)
         self._lin = _Plan(3, lim.axis_velocity * ones, lim.axis_acceleration * ones, lim.axis_jerk * ones)
@@ -448,8 +429,8 @@ class RuckigInterceptController:
         """Forget the tracked state; the next :meth:`step` starts from the measured EE pose with ``velocity``
         (3,) m/s, ``acceleration`` (3,) m/s^2 and ``yaw_rate`` rad/s (default zero)."""
         self._p: np.ndarray | None = None
-        self._v = np.zeros(3) if velocity is None else _vec(velocity, 3, "initial velocity")
-        self._a = np.zeros(3) if acceleration is None else _vec(acceleration, 3, "initial acceleration")
+        self._v = np.zeros(3) if velocity is None else finite_vector(velocity, 3, "initial velocity")
+        self._a = np.zeros(3) if acceleration is None else finite_vector(acceleration, 3, "initial acceleration")
         self._yaw, self._yaw_rate, self._yaw_acc = 0.0, float(yaw_rate), 0.0  # rad, rad/s, rad/s^2
         if not math.isfinite(self._yaw_rate):
             raise ValueError(f"initial yaw_rate must be finite, got {yaw_rate!r}")
@@ -533,7 +514,7 @@ class RuckigInterceptController:
     def step(self, ee_position: np.ndarray, ee_rotation: np.ndarray, target: Target) -> Command:
         """The command for the next ``dt`` s from the EE's measured ``ee_position`` (3,) m and ``ee_rotation``
         (3x3 or an (x, y, z, w) quaternion), world frame, toward ``target``."""
-        p_m = _vec(ee_position, 3, "ee_position")
+        p_m = finite_vector(ee_position, 3, "ee_position")
         R_m = _rotation(ee_rotation, "ee_rotation")
         if not isinstance(target, Target):
             raise TypeError(f"target must be a Target, got {type(target).__name__}")
@@ -586,7 +567,7 @@ class ProportionalController:
                  workspace: Any) -> None:
         self.options = options if options is not None else ControllerOptions()
         self.dt = _positive(dt, "dt")
-        self.lo, self.hi = _workspace(workspace)
+        self.lo, self.hi = workspace_box(workspace)
         self.limits = resolve_limits(self.options, vmax, wmax)
 
     def reset(self, velocity: np.ndarray | None = None, acceleration: np.ndarray | None = None,
@@ -599,7 +580,7 @@ class ProportionalController:
 
     def step(self, ee_position: np.ndarray, ee_rotation: np.ndarray, target: Target) -> Command:
         """``v`` and ``w`` as in the class docstring, from the EE's measured pose (world)."""
-        p = _vec(ee_position, 3, "ee_position")
+        p = finite_vector(ee_position, 3, "ee_position")
         R = _rotation(ee_rotation, "ee_rotation")
         if not isinstance(target, Target):
             raise TypeError(f"target must be a Target, got {type(target).__name__}")

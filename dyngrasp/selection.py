@@ -78,6 +78,7 @@ from .panda import FINGERTIP_DROP, MAX_OPENING, RobotState
 from .panda_hand import PANDA_FINGER, PANDA_HAND, PANDA_HAND_HALF_WIDTH
 from .registry import Registry
 from .tracking import GraspTracker, Track
+from .validation import finite_vector, workspace_box
 
 __all__ = ["KEEP", "Keep", "Selector", "SelectionInput", "Selection", "SelectorOptions", "TrackEvaluation",
            "FailureMemory", "HysteresisSelector", "GreedySelector", "SELECTORS", "FEATURES", "evaluate_tracks",
@@ -156,15 +157,6 @@ class SelectorOptions:
 
 
 # ---------------------------------------------------------------------- checks of inputs
-def _vec(x: Any, n: int, what: str) -> np.ndarray:
-    a = np.asarray(x, dtype=float)
-    if a.shape != (n,):
-        raise ValueError(f"{what} must have shape ({n},), got {a.shape}")
-    if not np.isfinite(a).all():
-        raise ValueError(f"{what} must be finite, got {a.tolist()}")
-    return a
-
-
 def _time(t: Any, what: str) -> float:
     try:
         v = float(t)
@@ -200,19 +192,6 @@ def _boxes(obstacles: Any) -> np.ndarray:
     if len(bad):
         raise ValueError(f"obstacle {int(bad[0])} has lo {a[bad[0], 0].tolist()} above hi {a[bad[0], 1].tolist()}")
     return a
-
-
-def _workspace(workspace: Any) -> tuple[np.ndarray, np.ndarray] | None:
-    if workspace is None:
-        return None
-    try:
-        lo, hi = workspace
-    except (TypeError, ValueError):
-        raise ValueError(f"workspace must be a (lo, hi) pair of (3,) corners, got {workspace!r}") from None
-    lo, hi = _vec(lo, 3, "workspace lo"), _vec(hi, 3, "workspace hi")
-    if np.any(lo > hi):
-        raise ValueError(f"workspace lo {lo.tolist()} must be <= hi {hi.tolist()} on every axis")
-    return lo, hi
 
 
 def _limits(limits: Any) -> tuple[float, float]:
@@ -260,8 +239,8 @@ class SelectionInput:
             if tr.id in seen:
                 raise ValueError(f"track id {tr.id} appears twice in tracks")
             seen.add(tr.id)
-            _vec(tr.position, 3, f"track {tr.id} position")
-            _vec(tr.velocity, 3, f"track {tr.id} velocity")
+            finite_vector(tr.position, 3, f"track {tr.id} position")
+            finite_vector(tr.velocity, 3, f"track {tr.id} velocity")
             r = np.asarray(tr.rotation, dtype=float)
             if r.shape != (3, 3) or not np.isfinite(r).all():
                 raise ValueError(f"track {tr.id} rotation must be a finite 3x3 matrix, got shape {r.shape}")
@@ -272,7 +251,7 @@ class SelectionInput:
         if not isinstance(self.robot, RobotState):
             raise TypeError(f"robot must be a RobotState (RobotState.from_obs(obs['robot'])), got "
                             f"{type(self.robot).__name__}")
-        _vec(self.robot.ee_position, 3, "robot.ee_position")
+        finite_vector(self.robot.ee_position, 3, "robot.ee_position")
         if self.current is not None:
             object.__setattr__(self, "current", _track_id(self.current, "current"))
         object.__setattr__(self, "t", _time(self.t, "t"))
@@ -280,7 +259,7 @@ class SelectionInput:
         if self.support_height is not None:
             object.__setattr__(self, "support_height", _time(self.support_height, "support_height (m)"))
         if self.ee_velocity is not None:
-            object.__setattr__(self, "ee_velocity", _vec(self.ee_velocity, 3, "ee_velocity"))
+            object.__setattr__(self, "ee_velocity", finite_vector(self.ee_velocity, 3, "ee_velocity"))
 
     def track(self, track_id: int) -> Track | None:
         """The track with this id, or None."""
@@ -439,8 +418,8 @@ class FailureMemory:
         self._items.clear()
 
     def report(self, position: Any, t: Any, velocity: Any = None) -> None:
-        p = _vec(position, 3, "failure position").copy()
-        v = np.zeros(3) if velocity is None else _vec(velocity, 3, "failure velocity").copy()
+        p = finite_vector(position, 3, "failure position").copy()
+        v = np.zeros(3) if velocity is None else finite_vector(velocity, 3, "failure velocity").copy()
         self._items.append((p, v, _time(t, "failure time t")))
 
     def forget(self, t: float) -> None:
@@ -485,10 +464,10 @@ def intercept_time(targets: np.ndarray, velocities: np.ndarray, ee: np.ndarray, 
                                                               (horizon, "horizon")))
     if speed <= 0 or acceleration <= 0 or horizon <= 0:
         raise ValueError(f"speed, acceleration and horizon must be > 0, got {speed}, {acceleration}, {horizon}")
-    q = np.asarray(targets, dtype=float).reshape(-1, 3) - _vec(ee, 3, "ee")
+    q = np.asarray(targets, dtype=float).reshape(-1, 3) - finite_vector(ee, 3, "ee")
     w = np.asarray(velocities, dtype=float).reshape(-1, 3)
     if ee_velocity is not None:
-        w = w - _vec(ee_velocity, 3, "ee_velocity")
+        w = w - finite_vector(ee_velocity, 3, "ee_velocity")
     n = len(q)
     out = np.full(n, np.inf)
     if n == 0:
@@ -586,7 +565,7 @@ def evaluate_tracks(inp: SelectionInput, options: SelectorOptions | None = None,
     if not isinstance(o, SelectorOptions):
         raise TypeError(f"options must be SelectorOptions, got {type(o).__name__}")
     speed, accel = _limits(limits)
-    ws = _workspace(workspace)
+    ws = (None if workspace is None else workspace_box(workspace))
     n = len(inp.tracks)
     if n == 0:
         return ()
@@ -712,7 +691,7 @@ class _Base:
         self.limits = limits if limits is not None else resolve_limits(ControllerOptions(), DEFAULT_VMAX,
                                                                        _DEFAULT_WMAX)
         self.speed, self.acceleration = _limits(self.limits)
-        self.workspace = _workspace(workspace)
+        self.workspace = (None if workspace is None else workspace_box(workspace))
         self.memory = FailureMemory(o.fail_radius, o.fail_memory)
         self.reset()
 

@@ -7,7 +7,7 @@ import pytest
 
 import envs  # noqa: F401 - registers the envs
 from dyngrasp.app.cli import main
-from dyngrasp.panda import link_frames
+from dyngrasp.panda import RobotState, link_frames
 from policies import POLICIES, make_policy
 
 
@@ -70,9 +70,9 @@ def test_forward_kinematics_matches_the_ee(clutter):
     obs, _ = clutter.reset(seed=3)
     for _ in range(10):
         obs, *_ = clutter.step(np.array([0.3, -0.3, -0.2, 0.4, 0.2, -0.5, 0.0], np.float32))
-    r = obs["robot"]
-    ee = link_frames(r[:7])[-1]
-    assert np.abs(ee[:3, 3] - r[14:17]).max() < 1e-4
+    r = RobotState.from_obs(obs["robot"])
+    ee = link_frames(r.q)[-1]
+    assert np.abs(ee[:3, 3] - r.ee_position).max() < 1e-4
 
 
 def _robot_pixels(u) -> np.ndarray:
@@ -90,7 +90,8 @@ def test_clutter_episode_closes_on_an_object_without_info(clutter):
     touched, checked = False, 0
     for _ in range(320):
         if pol.phase == "descend" and checked < 3:  # the hand is over the objects: its pixels stay out of the mask
-            mask = pol.workspace_mask(u.frame(obs), obs["robot"][:7], float(obs["robot"][21]))
+            state = RobotState.from_obs(obs["robot"])
+            mask = pol.workspace_mask(u.frame(obs), state.q, state.width)
             robot = _robot_pixels(u)
             assert robot.sum() > 500 and mask.sum() > 1000
             assert (mask & robot).sum() == 0

@@ -36,6 +36,8 @@ __all__ = [
     "parse_values",
     "merge_overrides",
     "RunOptions",
+    "run_on",
+    "same_across_workers",
     "add_executor_args",
     "run_options_from_args",
 ]
@@ -204,7 +206,18 @@ def _check_request(env_id: str, policy_name: str, policy_options: dict[str, Any]
         raise BenchError(str(e)) from None
 
 
-def _same(items: list[Any], what: str) -> Any:
+def run_on(run: RunOptions, fn: Callable[[Any], Any], jobs: Sequence[Any], key: Callable[[Any], str],
+           header: dict[str, Any], on_result: Callable[[Any, Any], None] | None = None) -> tuple[list[Any], Any]:
+    """:func:`dyngrasp.executors.run_jobs` on the executor of ``run``, its errors (a bad job, a bad executor
+    request, a worker that died twice) as :class:`BenchError`."""
+    try:
+        return run_jobs(fn, jobs, key=key, executor=run.executor, workers=run.workers, address=run.address,
+                        stream=run.stream, header=header, resume=run.resume, on_result=on_result)
+    except (JobError, ExecutorError, WorkerDied) as e:
+        raise BenchError(str(e)) from None
+
+
+def same_across_workers(items: list[Any], what: str) -> Any:
     """The one value all workers reported for ``what``; workers that resolved it differently are an error."""
     first = items[0]
     for x in items[1:]:
@@ -264,11 +277,7 @@ def run_episodes(
         bar.set_postfix_str(f"success {count['wins']}/{count['done']} = {100.0 * count['wins'] / count['done']:.0f} %")
 
     try:
-        results, info = run_jobs(run_episode, jobs, key=lambda j: str(j.seed), executor=run.executor,
-                                 workers=run.workers, address=run.address, stream=run.stream, header=header,
-                                 resume=run.resume, on_result=tick)
-    except (JobError, ExecutorError, WorkerDied) as e:
-        raise BenchError(str(e)) from None
+        results, info = run_on(run, run_episode, jobs, lambda j: str(j.seed), header, tick)
     finally:
         bar.close()
     per_episode = [r["record"] for r in results]
@@ -283,8 +292,8 @@ def run_episodes(
     stats = summarize(per_episode)
     stats.pop("episodes")
     result.update(stats)
-    result.update(config=_same([r["env_config"] for r in results], "env configuration"),
-                  policy_config=_same([r["policy_config"] for r in results], "policy configuration"),
+    result.update(config=same_across_workers([r["env_config"] for r in results], "env configuration"),
+                  policy_config=same_across_workers([r["policy_config"] for r in results], "policy configuration"),
                   per_episode=per_episode, video=video)
     result["run"] = {**asdict(info), "wall_time_s": time.perf_counter() - t0}
     return result

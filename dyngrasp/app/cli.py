@@ -2,6 +2,8 @@
 ``labels build`` (cache object-level grasp labels).
 
     dyngrasp bench --env ConveyorGrasp-v0 --policy expert --episodes 50 --seed 0 --out out/r.json
+    dyngrasp bench --env ConveyorGrasp-v0 --policy closed_loop --episodes 100 --executor process --workers 2 \
+        --out out/c.json [--resume]
     dyngrasp bench --env ClutterGrasp-v0 --policy expert --policy-arg grasp_source=planner
     dyngrasp sweep --env ConveyorGrasp-v0 --policy expert --param conveyor.speed --values 0.02,0.05,0.1
     dyngrasp labels build --objects seen --limit 10 --workers 2

@@ -15,6 +15,8 @@ from typing import Any
 
 import numpy as np
 
+from ..panda import MAX_OPENING
+
 __all__ = ["add_parsers", "COMMANDS"]
 
 
@@ -73,7 +75,8 @@ def add_parsers(sub: Any, positive_int: Any) -> None:
     for k in ("fx", "fy", "cx", "cy"):
         x.add_argument(f"--{k}", type=float, required=True, help="intrinsics (pixels)")
     x.add_argument("--depth-scale", type=float, default=0.001, help="metres per depth unit (default 0.001: mm)")
-    x.add_argument("--gripper-width", type=float, default=0.08, help="max opening (m); sets w_ref = 0.75 x width")
+    x.add_argument("--gripper-width", type=float, default=MAX_OPENING,
+                   help="max opening (m); sets w_ref = 0.75 x width")
     x.add_argument("--checkpoint", default=None,
                    help="model.pt or a shipped name: panda (default), panda-fast, panda-fast-64")
     x.add_argument("--num-centers", type=positive_int, default=48)

@@ -14,7 +14,14 @@ from typing import Any
 
 from ..detection.registry import DETECTORS, detector_config, make_detector
 from ..registry import OptionError
-from .bench import BenchError, add_executor_args, parse_policy_options, run_options_from_args
+from .bench import (
+    BenchError,
+    add_executor_args,
+    parse_policy_options,
+    run_on,
+    run_options_from_args,
+    same_across_workers,
+)
 from .io import stdout_to_stderr, write_json
 from .jobs import JobError, pin_threads
 from .scene_sources import CachedTestScenes
@@ -140,7 +147,6 @@ def eval_ap_command(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
     from ..evaluation.runner import split_summary
-    from ..executors import ExecutorError, WorkerDied, run_jobs
 
     t0 = time.perf_counter()
     opts = parse_policy_options(args.detector_options, what="detector option", example="denoise=off")
@@ -177,21 +183,14 @@ def eval_ap_command(args: argparse.Namespace) -> int:
         bar.set_postfix(AP=f"{sum(done) / len(done):.1f}")
 
     try:
-        records, info = run_jobs(run_ap_job, jobs, key=lambda j: f"{j.split}/{j.index}", executor=run.executor,
-                                 workers=run.workers, address=run.address, stream=run.stream, header=header,
-                                 resume=run.resume, on_result=tick)
-    except (JobError, ExecutorError, WorkerDied) as e:
-        raise BenchError(str(e)) from None
+        records, info = run_on(run, run_ap_job, jobs, lambda j: f"{j.split}/{j.index}", header, tick)
     finally:
         bar.close()
-    configs = [r.pop("detector_config") for r in records]
-    if any(c != configs[0] for c in configs):
-        raise BenchError("workers resolved the detector differently; pin its backend or install the same packages "
-                         "on every node")
+    config = same_across_workers([r.pop("detector_config") for r in records], "detector configuration")
     sets = {s: source.scene_set(s, args.scenes) for s in splits}
     res = split_summary(name, args.split, records, sets, protocol=args.protocol, depth_noise=float(args.depth_noise),
                         sensor=args.sensor)
-    res["detector_config"] = configs[0]
+    res["detector_config"] = config
     if args.split == "all":
         res["per_split"] = []
         for sp in splits:
