@@ -30,7 +30,7 @@ import numpy as np
 CELL = 0.5  # box_free_kernel's grid cell side over the largest bounding-ball radius (measured: 0.25-0.5 best)
 ENABLED = importlib.util.find_spec("numba") is not None and os.environ.get("DYNGRASP_KERNELS", "1") != "0"
 
-__all__ = ["ENABLED", "LoopSet", "cache_lock", "fps_indices", "box_free_kernel", "nms_kernel"]
+__all__ = ["ENABLED", "LoopSet", "cache_lock", "file_lock", "fps_indices", "box_free_kernel", "nms_kernel"]
 
 _THREAD_LOCK = threading.RLock()
 LOCK_NAME = "dyngrasp-numba.lock"
@@ -57,15 +57,24 @@ def cache_lock(source: str) -> Iterator[None]:
     """Hold this process's compile lock and an exclusive ``flock`` on the lock file in the Numba cache folder of
     ``source`` (a module's file): one thread of one process compiles or loads cached loops at a time. Where
     ``fcntl`` is missing (Windows) only the thread lock is held."""
+    with file_lock(_cache_dir(source) / LOCK_NAME):
+        yield
+
+
+@contextlib.contextmanager
+def file_lock(path: str | Path) -> Iterator[None]:
+    """This process's lock and an exclusive ``flock`` on ``path`` (created, with its folder, if missing): one thread
+    of one process at a time builds a cache on first use (compiled loops, the int8 model). Where ``fcntl`` is missing
+    (Windows) only the thread lock is held."""
     with _THREAD_LOCK:
         try:
             import fcntl
         except ImportError:  # pragma: no cover - not on POSIX
             yield
             return
-        folder = _cache_dir(source)
-        folder.mkdir(parents=True, exist_ok=True)
-        with open(folder / LOCK_NAME, "a+b") as f:
+        p = Path(path)
+        p.parent.mkdir(parents=True, exist_ok=True)
+        with open(p, "a+b") as f:
             fcntl.flock(f.fileno(), fcntl.LOCK_EX)
             try:
                 yield

@@ -134,9 +134,13 @@ def int8_model_path(net: torch.nn.Module, patch_size: int, make_patches: Callabl
                     calib: str | Path | None = None) -> Path:
     """The cached int8 model of ``net`` at ``patch_size`` (built on first use): ``make_patches(frame)`` cuts
     the detector's patches (N, 6, S, S) from each calibration frame."""
+    from ..kernels import file_lock
+
     calib_path = _calibration_path(calib)
     path = _cache_dir() / f"{_key(net, patch_size, calib_path)}.onnx"
     if not path.exists():
-        patches = [make_patches(f) for f in calibration_frames(calib_path)]
-        quantize_network(net, patch_size, [p for p in patches if len(p)], path)
+        with file_lock(path.with_suffix(".lock")):  # workers starting together: one builds, the others wait for it
+            if not path.exists():
+                patches = [make_patches(f) for f in calibration_frames(calib_path)]
+                quantize_network(net, patch_size, [p for p in patches if len(p)], path)
     return path
