@@ -9,15 +9,16 @@ Each detection (every ``detect_every`` control steps, when the camera delivered 
 1. world points of the depth image; the *workspace mask* keeps the pixels inside the scene's workspace
    box (clutter: the table square, conveyor: the belt) and drops the robot's own pixels (spheres around
    the Panda's links placed by forward kinematics of the observed joint angles,
-   :func:`policies.servo.robot_spheres`). ``mask="foreground"`` (rngnet's default: its patch centres are
+   :func:`dyngrasp.panda.robot_spheres`). ``mask="foreground"`` (rngnet's default: its patch centres are
    sampled uniformly inside the mask) also drops the pixels less than ``fg_height`` above the support
    (table or belt top); ``"workspace"`` (the other detectors' default: they fit the support plane and
-   test collisions on the masked cloud) keeps them;
-2. ``detector.detect(frame, mask)``; the grasps go to the world frame (``GraspSet.transformed``) and are
-   kept when the Panda can execute them: approach within ``max_tilt_deg`` of straight down, width at
-   most ``max_width``, the EE target within the arm's reach and the workspace; the EE target is raised
-   to the floor over the support where needed; sorted by score (grasps within 3 cm of an earlier failed
-   grasp lose 1 per failure, so that a retry takes something else);
+   test collisions on the masked cloud) keeps them (:func:`dyngrasp.perception.workspace_mask`);
+2. ``detector.detect(frame, mask)``; the grasps go to the world frame (steps 1 and 2 are a
+   :class:`dyngrasp.perception.Perceiver` given the :class:`~dyngrasp.perception.SceneLayout` of
+   :func:`scene_layout`) and are kept when the Panda can execute them: approach within ``max_tilt_deg``
+   of straight down, width at most ``max_width``, the EE target within the arm's reach and the workspace;
+   the EE target is raised to the floor over the support where needed; sorted by score (grasps within
+   3 cm of an earlier failed grasp lose 1 per failure, so that a retry takes something else);
 3. while a grasp is tracked, the detection runs on the mask within ``track_radius`` of the grasp's
    predicted position, and the detected grasp nearest the prediction (position, plus closing-axis angle)
    within ``assoc_dist`` updates it. A least-squares line through the last 1.5 s of the centroids of the
@@ -46,8 +47,8 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from dyngrasp.detection.registry import DETECTORS, detector_config, make_detector
-from dyngrasp.panda import RobotState, robot_spheres
-from dyngrasp.pointcloud import rays
+from dyngrasp.panda import RobotState
+from dyngrasp.perception import MaskOptions, Perceiver, SceneLayout, workspace_mask
 from dyngrasp.registry import OptionError
 
 from .options import ClosedLoopOptions
@@ -66,7 +67,7 @@ from .servo import (
     twist_action,
 )
 
-__all__ = ["ClosedLoopPolicy"]
+__all__ = ["ClosedLoopPolicy", "scene_layout"]
 
 # ``mask`` (ClosedLoopOptions): ``foreground`` = workspace pixels ``fg_height`` above the support; ``workspace`` =
 # the whole workspace box, support included; ``auto`` = foreground for rngnet, workspace for the others.
@@ -77,6 +78,29 @@ VELOCITY_WINDOW = 1.5  # s of associated detections the target's velocity is fit
 MAX_TARGET_SPEED = 0.4  # m/s: faster estimates are capped
 CONFIRM = (3, 0.4)  # detections and seconds a target must be tracked for before the descent
 HOLD_TIME = 1.6  # s held up (success needs 1.0 s held 0.10 m up)
+
+
+def scene_layout(scene: str, cfg, margin: float, max_height: float) -> SceneLayout:
+    """The public layout of the scene ``scene`` (clutter | conveyor | handover) of the env config ``cfg``
+    (``env.unwrapped.cfg``): the support height (None: nothing below) and the workspace box (lo, hi) in the
+    world (m), from the scene's layout (the table square and the curved belt's arc grown by ``margin`` m, the
+    straight belt's stretch in front of the arm), its top ``max_height`` (m) above the support."""
+    m, top = margin, max_height
+    s = cfg.scene
+    if scene == "clutter":
+        half = s.workspace / 2 + m
+        c = np.asarray(s.centre, float)
+        return SceneLayout(0.0, np.array([[c[0] - half, c[1] - half, -0.01], [c[0] + half, c[1] + half, top]]))
+    if scene == "conveyor":
+        z = float(s.belt_height)
+        if s.motion == "curved":  # platforms on an arc around the base
+            r = s.curve_radius
+            return SceneLayout(z, np.array([[0.0, -r - m, z - 0.01], [r + 0.15, r + m, z + top]]))
+        half = s.belt_width / 2
+        return SceneLayout(z, np.array([[s.belt_x - half, s.start_y + 0.15, z - 0.01],
+                                        [s.belt_x + half, s.reach_y - 0.12, z + top]]))
+    # handover (not tuned): the region the giver brings objects to
+    return SceneLayout(None, np.array([[0.3, -0.3, 0.12], [0.75, 0.3, 0.55]]))
 
 
 class ClosedLoopPolicy:
@@ -115,32 +139,14 @@ class ClosedLoopPolicy:
         self.vmax, self.wmax = u.cfg.robot.max_linear_speed, u.cfg.robot.max_angular_speed
         self.dt = u.control_dt
         self.K = np.asarray(u.camera.K, float)
-        self.support_z, self.box = self._workspace(u.cfg)
+        self.layout = scene_layout(self.scene, u.cfg, opts["workspace_margin"], opts["max_height"])
+        self.support_z, self.box = self.layout.support_height, self.layout.workspace
+        self.mask_options = MaskOptions(mode=self.mask_mode, fg_height=opts["fg_height"],
+                                        track_radius=opts["track_radius"])
+        self.perceiver = Perceiver(self.detector, self.layout, self.mask_options)
         if opts["feedforward"] == "auto":  # clutter objects rest: a velocity estimate there would be noise
             opts["feedforward"] = self.scene != "clutter"
-        self._rays: tuple[tuple, np.ndarray] | None = None  # (shape and K, rays)
         self.reset(None, {})
-
-    # ------------------------------------------------------------------ set-up
-    def _workspace(self, cfg) -> tuple[float | None, np.ndarray]:
-        """Support height (None: nothing below) and the workspace box (lo, hi) in the world, from the
-        scene's layout (the table square or the belt); the top is ``max_height`` above the support."""
-        m, top = self.opts["workspace_margin"], self.opts["max_height"]
-        s = cfg.scene
-        if self.scene == "clutter":
-            half = s.workspace / 2 + m
-            c = np.asarray(s.centre, float)
-            return 0.0, np.array([[c[0] - half, c[1] - half, -0.01], [c[0] + half, c[1] + half, top]])
-        if self.scene == "conveyor":
-            z = float(s.belt_height)
-            if s.motion == "curved":  # platforms on an arc around the base
-                r = s.curve_radius
-                return z, np.array([[0.0, -r - m, z - 0.01], [r + 0.15, r + m, z + top]])
-            half = s.belt_width / 2
-            return z, np.array([[s.belt_x - half, s.start_y + 0.15, z - 0.01],
-                                [s.belt_x + half, s.reach_y - 0.12, z + top]])
-        # handover (not tuned): the region the giver brings objects to
-        return None, np.array([[0.3, -0.3, 0.12], [0.75, 0.3, 0.55]])
 
     # ------------------------------------------------------------------ API
     def resolved(self) -> dict[str, Any]:
@@ -171,53 +177,25 @@ class ClosedLoopPolicy:
 
     def act(self, obs: dict, info: dict | None = None) -> np.ndarray:
         robot = RobotState.from_obs(obs["robot"])
-        q, ee, R_ee, width = robot.q, robot.ee_position, Rotation.from_quat(robot.ee_quaternion), robot.width
+        ee, R_ee, width = robot.ee_position, Rotation.from_quat(robot.ee_quaternion), robot.width
         self.q7 = robot.wrist
         self.t = self.steps * self.dt
         self.steps += 1
         self.timer += self.dt
         if self.phase in ("search", "approach", "descend") and (self.steps - 1) % self.opts["detect_every"] == 0:
-            self._perceive(obs, q, width)
+            self._perceive(obs, robot)
         handler = getattr(self, f"_{self.phase}")
         return handler(ee, R_ee, width)
 
     # ------------------------------------------------------------------ perception
-    def _world_points(self, frame) -> np.ndarray:
-        """World points (H, W, 3) of every pixel (the pixel convention of :mod:`dyngrasp.pointcloud`)."""
-        key = (frame.depth.shape, frame.K.tobytes())
-        if self._rays is None or self._rays[0] != key:
-            self._rays = (key, rays(frame.K, frame.depth.shape))
-        T = frame.T_world_cam
-        pc = self._rays[1] * frame.depth[..., None]
-        return pc @ T[:3, :3].T + T[:3, 3]
-
     def workspace_mask(self, frame, q: np.ndarray, width: float, centre: np.ndarray | None = None) -> np.ndarray:
-        """Pixels of the scene's objects in the workspace (see the module docstring), optionally only
-        within ``track_radius`` (horizontally) of ``centre``; the robot's own pixels are dropped."""
-        P = self._world_points(frame)
-        lo, hi = self.box
-        m = (frame.depth > 0) & (P >= lo).all(-1) & (P <= hi).all(-1)
-        if self.support_z is not None and self.mask_mode == "foreground":
-            m &= P[..., 2] > self.support_z + self.opts["fg_height"]
-        if centre is not None:
-            m &= np.linalg.norm(P[..., :2] - centre[:2], axis=-1) < self.opts["track_radius"]
-        vv, uu = np.nonzero(m)
-        self.blob = None
-        if len(vv):
-            c, r = robot_spheres(q, width)
-            pts = P[vv, uu]
-            inside = np.zeros(len(pts), bool)
-            for ci, ri in zip(c, r, strict=True):
-                inside |= np.einsum("ij,ij->i", pts - ci, pts - ci) < ri * ri
-            m[vv[inside], uu[inside]] = False
-            pts = pts[~inside]
-            if self.support_z is not None:
-                pts = pts[pts[:, 2] > self.support_z + self.opts["fg_height"]]
-            if centre is not None and len(pts):  # the tracked object's visible points: centroid and count
-                self.blob = (pts.mean(axis=0), len(pts))
-        return m
+        """The mask :meth:`_perceive` detects in (:func:`dyngrasp.perception.workspace_mask` with this policy's
+        layout and mask options); sets :attr:`blob`."""
+        mask, self.blob = workspace_mask(frame, self.layout, q, width, self.mask_options, centre,
+                                         pixel_rays=self.perceiver.pixel_rays(frame))
+        return mask
 
-    def _perceive(self, obs: dict, q: np.ndarray, width: float) -> None:
+    def _perceive(self, obs: dict, robot: RobotState) -> None:
         frame = self.env.frame(obs)
         if frame.stamp <= self.last_stamp:  # the camera has not delivered a new frame
             return
@@ -226,14 +204,10 @@ class ClosedLoopPolicy:
         if tracking and self.phase == "descend" and self._togo < self.opts["lock_dist"]:
             return  # locked: the fingers are about to reach the grasp
         centre = self._predict(frame.stamp)[0] if tracking else None
-        mask = self.workspace_mask(frame, q, width, centre)
-        if mask.sum() < 30:
-            grasps = None
-        else:
-            grasps = self.detector.detect(frame, mask)
-            grasps = grasps.transformed(frame.T_world_cam, "world") if len(grasps) else None
+        seen = self.perceiver.perceive(frame, robot, centre, min_pixels=30)
+        self.blob = seen.blob
         self.detections += 1
-        p, M, s = self._executable(grasps)
+        p, M, s = self._executable(seen.grasps)
         self.last_detection = (p, M, s)
         if tracking:
             self._associate(p, M, frame.stamp)

@@ -312,7 +312,7 @@ def run_sweep(
     run: RunOptions | None = None,
 ) -> list[dict[str, Any]]:
     """One :func:`run_episodes` per value of the dotted config key ``param`` (same seeds for every value).
-    With a ``run.stream``, each value streams to its own file (``<stream>.<index>.jsonl``).
+    With a ``run.stream`` (``OUT.jsonl``), value ``i`` streams to its own file, ``OUT.<i>.jsonl``.
 
     Returns one row per value: ``{"param", "value", **result}``.
     """
@@ -320,7 +320,7 @@ def run_sweep(
     rows = []
     for i, v in enumerate(values):
         ov = merge_overrides(overrides or {}, _dotted(param, v))
-        r = replace(run, stream=f"{run.stream}.{i}.jsonl") if run.stream else run
+        r = replace(run, stream=str(Path(run.stream).with_suffix(f".{i}.jsonl"))) if run.stream else run
         res = run_episodes(env_id, policy, episodes, seed, ov, video=None, progress=progress,
                            policy_options=policy_options, run=r)
         rows.append({"param": param, "value": v, **res})

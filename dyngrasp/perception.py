@@ -1,0 +1,270 @@
+"""Perceiver: one RGB-D frame in, world-frame grasp candidates with their capture time out (simulator-free).
+
+    from dyngrasp.perception import MaskOptions, Perceiver, SceneLayout
+    layout = SceneLayout(support_height=0.1, workspace=((0.3, -0.2, 0.09), (0.7, 0.2, 0.4)))
+    perceiver = Perceiver(detector, layout, MaskOptions(mode="foreground"))
+    p = perceiver.perceive(frame, RobotState.from_obs(obs["robot"]), centre=predicted_grasp_position)
+    tracks = tracker.update(p.candidates, p.stamp)      # p.grasps: the same grasps as a world-frame GraspSet
+
+Units: metres, seconds; the world frame has z up with the robot base at the origin, the camera frame is OpenCV's
+(x right, y down, z forward). A frame is a :class:`~dyngrasp.geometry.RGBDFrame` (depth in m, 0 = no reading;
+``stamp``: its capture time, s); the robot state is a :class:`~dyngrasp.panda.RobotState`. Nothing here reads an
+env: a frame, the robot state and the scene's public layout are all it takes, so it runs on a real camera too.
+
+The *workspace mask* (:func:`workspace_mask`) keeps a pixel when it has a depth reading and its world point
+(:func:`dyngrasp.pointcloud.rays`, the one pixel convention) lies inside the layout's workspace box; in
+``foreground`` mode it must also lie more than ``fg_height`` above the support (none: no height test); with a
+``centre`` it must lie within ``track_radius`` of it horizontally; and the robot's own pixels (world points
+inside :func:`dyngrasp.panda.robot_spheres` at the observed joint angles and opening) are dropped. ``foreground``
+suits detectors that sample patch centres inside the mask (RNGNet: only the objects' pixels); ``workspace``
+suits those that fit the support plane and test collisions on the masked cloud (the heuristic: the support stays
+in). The *blob* is what the mask sees of the object near ``centre``: the centroid (world, m) and count of the
+kept points more than ``fg_height`` above the support (in either mode), None without a centre or such points.
+
+:class:`Perceiver` runs the mask, then, when at least ``min_pixels`` pixels are kept, ``detector.detect(frame,
+mask)`` (any :class:`~dyngrasp.detection.base.GraspDetector`), and returns a :class:`Perception`: the grasps in
+the world frame, as a ``GraspSet`` and as :class:`~dyngrasp.tracking.Candidate` s stamped with ``frame.stamp``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, fields
+from typing import Literal, NamedTuple
+
+import numpy as np
+
+from .detection.base import GraspDetector
+from .geometry import RGBDFrame
+from .grasps import GraspSet
+from .panda import RobotState, robot_spheres
+from .pointcloud import rays
+from .tracking import Candidate, candidates_from_grasps
+from .validation import finite_vector, workspace_box
+
+__all__ = ["SceneLayout", "MaskOptions", "Blob", "Perception", "Perceiver", "workspace_mask", "world_points"]
+
+MASK_MODES = ("foreground", "workspace")
+
+
+@dataclass(frozen=True)
+class SceneLayout:
+    """What a policy may know of a scene's layout (world frame, m): ``support_height``, the top of the table or
+    belt the objects rest on (None: nothing below, as in the handover), and the ``workspace`` box ``(lo, hi)``
+    (two (3,) corners, lo <= hi on every axis) the objects are looked for in. Checked on construction
+    (``ValueError``); the corners are stored as read-only float64 arrays."""
+
+    support_height: float | None
+    workspace: tuple[np.ndarray, np.ndarray]
+
+    def __post_init__(self) -> None:
+        if self.support_height is not None:
+            h = self.support_height
+            if isinstance(h, bool) or not isinstance(h, (int, float, np.floating, np.integer)) \
+                    or not math.isfinite(float(h)):
+                raise ValueError(f"SceneLayout.support_height must be a finite height (m) or None, got {h!r}")
+            object.__setattr__(self, "support_height", float(h))
+        lo, hi = workspace_box(self.workspace)
+        lo.setflags(write=False)
+        hi.setflags(write=False)
+        object.__setattr__(self, "workspace", (lo, hi))
+
+    @property
+    def lo(self) -> np.ndarray:
+        """(3,) the workspace box's low corner (world, m)."""
+        return self.workspace[0]
+
+    @property
+    def hi(self) -> np.ndarray:
+        """(3,) the workspace box's high corner (world, m)."""
+        return self.workspace[1]
+
+
+@dataclass(frozen=True)
+class MaskOptions:
+    """How :func:`workspace_mask` selects pixels (see the module docstring). ``mode``: ``foreground`` (only
+    points ``fg_height`` above the support) or ``workspace`` (the support stays in); ``fg_height`` and
+    ``track_radius`` (horizontal, around ``centre``) in m; ``link_radius``, ``hand_radius``, ``finger_radius``:
+    the radii (m) of :func:`dyngrasp.panda.robot_spheres` whose points are the robot's own. Out-of-range values
+    raise ``ValueError``."""
+
+    mode: Literal["foreground", "workspace"] = field(default="workspace", metadata={"choices": MASK_MODES})
+    fg_height: float = field(default=0.008, metadata={"range": (0.0, 0.05), "help": "m above the support"})
+    track_radius: float = field(default=0.08, metadata={"range": (0.03, 0.3), "help": "m, horizontal"})
+    link_radius: float = field(default=0.12, metadata={"range": (0.0, 0.5), "help": "m, arm's link spheres"})
+    hand_radius: float = field(default=0.06, metadata={"range": (0.0, 0.5), "help": "m, hand's spheres"})
+    finger_radius: float = field(default=0.03, metadata={"range": (0.0, 0.5), "help": "m, fingers' spheres"})
+
+    def __post_init__(self) -> None:
+        if self.mode not in MASK_MODES:
+            raise ValueError(f"MaskOptions.mode must be one of {', '.join(MASK_MODES)}, got {self.mode!r}")
+        for f in fields(self):
+            lo_hi = f.metadata.get("range")
+            if lo_hi is None:
+                continue
+            v = getattr(self, f.name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not lo_hi[0] <= v <= lo_hi[1]:
+                raise ValueError(f"MaskOptions.{f.name} must be a number in [{lo_hi[0]}, {lo_hi[1]}] (m), got {v!r}")
+            object.__setattr__(self, f.name, float(v))
+
+
+class Blob(NamedTuple):
+    """The visible points of the object near a mask's ``centre``: ``centroid`` (3,) world m, ``count`` points."""
+
+    centroid: np.ndarray
+    count: int
+
+
+@dataclass(frozen=True, eq=False)
+class Perception:
+    """What one frame gave: ``grasps`` (world frame, best first as the detector ranked them; empty when the mask
+    kept fewer than ``min_pixels`` pixels or the detector found none), the same grasps as ``candidates``
+    stamped with ``stamp`` (s, the frame's capture time), the ``mask`` (H, W bool) they were detected in, the
+    ``blob`` near the centre (or None) and ``detected``: whether the detector ran."""
+
+    grasps: GraspSet
+    candidates: tuple[Candidate, ...]
+    mask: np.ndarray
+    blob: Blob | None
+    stamp: float
+    detected: bool
+
+
+def _pixel_rays(frame: RGBDFrame, pixel_rays: np.ndarray | None) -> np.ndarray:
+    if pixel_rays is None:
+        return rays(frame.K, frame.depth.shape)
+    if pixel_rays.shape != (*frame.depth.shape, 3):
+        raise ValueError(f"pixel rays must have shape {(*frame.depth.shape, 3)} (the depth image's, x 3), "
+                         f"got {pixel_rays.shape}")
+    return pixel_rays
+
+
+def world_points(frame: RGBDFrame, pixel_rays: np.ndarray | None = None) -> np.ndarray:
+    """(H, W, 3) float64 world points (m) of every pixel of ``frame`` (the camera's position where there is no
+    reading: depth 0). ``pixel_rays``: ``rays(frame.K, frame.depth.shape)`` when the caller caches it."""
+    T = frame.T_world_cam
+    pc = _pixel_rays(frame, pixel_rays) * frame.depth[..., None]
+    return pc @ T[:3, :3].T + T[:3, 3]
+
+
+def _frame(frame: RGBDFrame) -> RGBDFrame:
+    if not isinstance(frame, RGBDFrame):
+        raise TypeError(f"frame must be a dyngrasp.geometry.RGBDFrame, got {type(frame).__name__}")
+    if not np.isfinite(frame.T_world_cam).all() or not np.isfinite(frame.K).all():
+        raise ValueError("frame K and T_world_cam must be finite")
+    if not math.isfinite(float(frame.stamp)):
+        raise ValueError(f"frame stamp (s) must be finite, got {frame.stamp!r}")
+    return frame
+
+
+def workspace_mask(frame: RGBDFrame, layout: SceneLayout, robot_q: np.ndarray, gripper_width: float,
+                   options: MaskOptions, centre: np.ndarray | None = None, *, region: np.ndarray | None = None,
+                   pixel_rays: np.ndarray | None = None) -> tuple[np.ndarray, Blob | None]:
+    """The workspace mask (H, W bool) of ``frame`` and the blob near ``centre`` (see the module docstring).
+
+    ``robot_q``: the 7 joint positions (rad) and ``gripper_width`` the opening (m) the robot's spheres are placed
+    at; ``centre``: (3,) world point (m; its height is ignored) to restrict the mask to, or None; ``region``: (H,
+    W) bool, only pixels inside it (an instance segmentation, a region of interest), or None; ``pixel_rays``:
+    ``rays(frame.K, frame.depth.shape)`` when the caller caches it. Bad input raises ``ValueError`` (``TypeError``
+    for an argument of the wrong kind)."""
+    frame = _frame(frame)
+    if not isinstance(layout, SceneLayout):
+        raise TypeError(f"layout must be a SceneLayout, got {type(layout).__name__}")
+    if not isinstance(options, MaskOptions):
+        raise TypeError(f"options must be MaskOptions, got {type(options).__name__}")
+    q = finite_vector(robot_q, 7, "robot_q (rad)")
+    width = float(gripper_width)
+    if not math.isfinite(width) or width < 0:
+        raise ValueError(f"gripper_width must be a finite opening >= 0 (m), got {gripper_width!r}")
+    if centre is not None:
+        centre = finite_vector(centre, 3, "mask centre (world, m)")
+    if region is not None:
+        region = np.asarray(region)
+        if region.shape != frame.depth.shape or region.dtype != bool:
+            raise ValueError(f"region must be a bool mask of the depth image's shape {frame.depth.shape}, got "
+                             f"{region.dtype} {region.shape}")
+    P = world_points(frame, pixel_rays)
+    lo, hi = layout.workspace
+    support = layout.support_height
+    m = (frame.depth > 0) & (P >= lo).all(-1) & (P <= hi).all(-1)
+    if region is not None:
+        m &= region
+    if support is not None and options.mode == "foreground":
+        m &= P[..., 2] > support + options.fg_height
+    if centre is not None:
+        m &= np.linalg.norm(P[..., :2] - centre[:2], axis=-1) < options.track_radius
+    vv, uu = np.nonzero(m)
+    blob = None
+    if len(vv):
+        c, r = robot_spheres(q, width, link_radius=options.link_radius, hand_radius=options.hand_radius,
+                             finger_radius=options.finger_radius)
+        pts = P[vv, uu]
+        inside = np.zeros(len(pts), bool)
+        for ci, ri in zip(c, r, strict=True):
+            inside |= np.einsum("ij,ij->i", pts - ci, pts - ci) < ri * ri
+        m[vv[inside], uu[inside]] = False
+        pts = pts[~inside]
+        if support is not None:
+            pts = pts[pts[:, 2] > support + options.fg_height]
+        if centre is not None and len(pts):  # the tracked object's visible points: centroid and count
+            blob = Blob(pts.mean(axis=0), len(pts))
+    return m, blob
+
+
+class Perceiver:
+    """Workspace mask + any grasp detector -> world-frame grasp candidates with their capture time.
+
+    ``detector``: anything with ``detect(frame, mask) -> GraspSet`` (camera frame); ``layout``: the scene's
+    :class:`SceneLayout`; ``options``: :class:`MaskOptions`. It keeps the pixel rays of the last intrinsics
+    and image size, nothing else between frames."""
+
+    def __init__(self, detector: GraspDetector, layout: SceneLayout, options: MaskOptions | None = None) -> None:
+        if not callable(getattr(detector, "detect", None)):
+            raise TypeError(f"detector must have a detect(frame, mask) method, got {type(detector).__name__}")
+        if not isinstance(layout, SceneLayout):
+            raise TypeError(f"layout must be a SceneLayout, got {type(layout).__name__}")
+        options = MaskOptions() if options is None else options
+        if not isinstance(options, MaskOptions):
+            raise TypeError(f"options must be MaskOptions, got {type(options).__name__}")
+        self.detector = detector
+        self.layout = layout
+        self.options = options
+        self._rays: tuple[tuple, np.ndarray] | None = None  # ((shape, K bytes), rays)
+
+    def pixel_rays(self, frame: RGBDFrame) -> np.ndarray:
+        """``rays(frame.K, frame.depth.shape)``, cached for the last intrinsics and image size."""
+        key = (frame.depth.shape, frame.K.tobytes())
+        if self._rays is None or self._rays[0] != key:
+            self._rays = (key, rays(frame.K, frame.depth.shape))
+        return self._rays[1]
+
+    def mask(self, frame: RGBDFrame, robot_state: RobotState, centre: np.ndarray | None = None,
+             region: np.ndarray | None = None) -> tuple[np.ndarray, Blob | None]:
+        """:func:`workspace_mask` of ``frame`` with the robot at ``robot_state`` (its ``q`` and ``width``)."""
+        if not isinstance(robot_state, RobotState):
+            raise TypeError(f"robot_state must be a dyngrasp.panda.RobotState, got {type(robot_state).__name__}")
+        frame = _frame(frame)
+        return workspace_mask(frame, self.layout, robot_state.q, robot_state.width, self.options, centre,
+                              region=region, pixel_rays=self.pixel_rays(frame))
+
+    def perceive(self, frame: RGBDFrame, robot_state: RobotState, centre: np.ndarray | None = None,
+                 min_pixels: int = 30, region: np.ndarray | None = None) -> Perception:
+        """Mask ``frame`` (within ``track_radius`` of ``centre``, world m, and inside ``region``, (H, W) bool, when
+        given), detect in the mask when it keeps at least ``min_pixels`` pixels, and return the grasps in the
+        world frame stamped with ``frame.stamp`` (s). Bad input (see :func:`workspace_mask`) and a detector that
+        returns something other than a camera-frame ``GraspSet`` raise."""
+        if isinstance(min_pixels, bool) or not isinstance(min_pixels, (int, np.integer)) or min_pixels < 0:
+            raise ValueError(f"min_pixels must be an integer >= 0, got {min_pixels!r}")
+        m, blob = self.mask(frame, robot_state, centre, region)
+        stamp = float(frame.stamp)
+        detected = bool(m.sum() >= min_pixels)
+        grasps = GraspSet.empty("world")
+        if detected:
+            g = self.detector.detect(frame, m)
+            if not isinstance(g, GraspSet):
+                raise TypeError(f"detector.detect must return a GraspSet, got {type(g).__name__}")
+            if g.frame != "camera":
+                raise ValueError(f"detector.detect must return camera-frame grasps, got frame {g.frame!r}")
+            if len(g):
+                grasps = g.transformed(frame.T_world_cam, "world")
+        return Perception(grasps, tuple(candidates_from_grasps(grasps, stamp)), m, blob, stamp, detected)

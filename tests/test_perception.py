@@ -1,0 +1,320 @@
+"""The Perceiver stage on synthetic frames (no simulator): a support plane with a box on it (and a ball standing in
+for the robot's hand) ray-cast analytically into the depth image of a tilted pinhole camera. The workspace mask's
+foreground / workspace modes, the workspace box, the radius around a centre and the robot's own pixels; the blob;
+``perceive`` with a fake detector (world-frame candidates stamped with the capture time); bad input."""
+
+import numpy as np
+import pytest
+
+from dyngrasp.geometry import RGBDFrame
+from dyngrasp.grasps import GraspSet
+from dyngrasp.panda import STATE_SIZE, RobotState, robot_spheres
+from dyngrasp.perception import Blob, MaskOptions, Perceiver, SceneLayout, workspace_mask, world_points
+from dyngrasp.pointcloud import rays
+
+H, W = 120, 160
+K = np.array([[170.0, 0.0, 80.0], [0.0, 170.0, 60.0], [0.0, 0.0, 1.0]])
+SUPPORT = 0.10  # m: the belt's top
+BOX = (np.array([0.45, 0.05, SUPPORT]), np.array([0.55, 0.15, SUPPORT + 0.06]))  # the object, world m
+TOP = np.array([0.50, 0.10, SUPPORT + 0.06])  # the centre of its top face
+WORKSPACE = ((0.30, -0.20, SUPPORT - 0.01), (0.70, 0.20, 0.40))
+LAYOUT = SceneLayout(SUPPORT, WORKSPACE)
+# the arm reaching over the scene (the hand's centre at (0.59, 0, 0.36), pointing down) and turned away from it
+Q_OVER = np.array([0.0, 0.2, 0.0, -2.0, 0.0, 2.2, 0.785])
+Q_AWAY = np.array([2.5, 0.2, 0.0, -2.0, 0.0, 2.2, 0.785])
+WIDTH = 0.04
+BALL_R = 0.035  # m: inside the hand's 0.06 m spheres
+
+
+def _look_at(eye, target) -> np.ndarray:
+    """T_world_cam of an OpenCV camera (x right, y down, z forward) at ``eye`` looking at ``target``."""
+    z = np.subtract(target, eye) / np.linalg.norm(np.subtract(target, eye))
+    x = np.cross(z, [0.0, 0.0, 1.0])
+    x /= np.linalg.norm(x)
+    T = np.eye(4)
+    T[:3, :3] = np.column_stack([x, np.cross(z, x), z])
+    T[:3, 3] = eye
+    return T
+
+
+T_WC = _look_at([0.5, -0.30, 0.95], [0.5, 0.0, SUPPORT])
+
+
+def _hand_centre() -> np.ndarray:
+    c, r = robot_spheres(Q_OVER, WIDTH)
+    hand = c[r == 0.06]
+    return hand[len(hand) // 2]  # the middle one of the five across the hand
+
+
+def _render(ball: np.ndarray | None = None, stamp: float = 1.25) -> RGBDFrame:
+    """Depth (m along the optical axis) of the plane z = SUPPORT, the box and an optional ball of radius BALL_R."""
+    d = rays(K, (H, W))  # camera frame, z = 1: the depth of a hit is its ray parameter
+    D = d @ T_WC[:3, :3].T  # world directions
+    o = T_WC[:3, 3]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = (SUPPORT - o[2]) / D[..., 2]
+        t = np.where(t > 0, t, np.inf)
+        lo, hi = BOX  # slab test
+        t1, t2 = (lo - o) / D, (hi - o) / D
+        tn, tf = np.minimum(t1, t2).max(-1), np.maximum(t1, t2).min(-1)
+        t = np.where((tn <= tf) & (tn > 0) & (tn < t), tn, t)
+    if ball is not None:
+        oc = o - ball
+        b = D @ oc
+        disc = b * b - (D * D).sum(-1) * (oc @ oc - BALL_R ** 2)
+        tb = (-b - np.sqrt(np.maximum(disc, 0.0))) / (D * D).sum(-1)
+        t = np.where((disc > 0) & (tb > 0) & (tb < t), tb, t)
+    depth = np.where(np.isfinite(t), t, 0.0).astype(np.float32)
+    return RGBDFrame(np.zeros((H, W, 3), np.uint8), depth, K, T_WC, stamp)
+
+
+def _points(frame: RGBDFrame) -> np.ndarray:
+    return world_points(frame)
+
+
+def _on_box_top(P: np.ndarray) -> np.ndarray:
+    lo, hi = BOX
+    return (np.abs(P[..., 2] - hi[2]) < 1e-6) & (P[..., 0] > lo[0]) & (P[..., 0] < hi[0]) & \
+        (P[..., 1] > lo[1]) & (P[..., 1] < hi[1])
+
+
+def _on_support(P: np.ndarray) -> np.ndarray:
+    return np.abs(P[..., 2] - SUPPORT) < 1e-6
+
+
+def _in_box(P: np.ndarray, lo, hi) -> np.ndarray:
+    return (P >= np.asarray(lo)).all(-1) & (P <= np.asarray(hi)).all(-1)
+
+
+@pytest.fixture(scope="module")
+def frame() -> RGBDFrame:
+    return _render()
+
+
+def test_the_synthetic_scene_sees_the_box_and_the_support(frame):
+    P = _points(frame)
+    assert (frame.depth > 0).all()
+    assert _on_box_top(P).sum() > 300
+    inside = _in_box(P, *WORKSPACE)
+    assert (_on_support(P) & inside).sum() > 3000 and (~inside).sum() > 1000  # the view overlaps the box's edges
+
+
+def test_foreground_keeps_the_object_and_drops_the_support(frame):
+    m, blob = workspace_mask(frame, LAYOUT, Q_AWAY, WIDTH, MaskOptions(mode="foreground"))
+    P = _points(frame)
+    top = _on_box_top(P)
+    assert m.dtype == bool and m.shape == (H, W)
+    assert m[top].all()
+    assert not m[_on_support(P)].any()
+    assert (m & ~top).sum() < 0.5 * top.sum()  # the rest: the box's visible side face above fg_height
+    assert (P[m][:, 2] > SUPPORT + 0.008).all()
+    assert blob is None  # a blob needs a centre
+
+
+def test_workspace_mode_keeps_the_support_too(frame):
+    m, _ = workspace_mask(frame, LAYOUT, Q_AWAY, WIDTH, MaskOptions(mode="workspace"))
+    P = _points(frame)
+    inside = _in_box(P, *WORKSPACE)
+    assert m[_on_box_top(P)].all()
+    assert m[_on_support(P) & inside].all()
+    np.testing.assert_array_equal(m, inside)  # nothing else is dropped: the robot is turned away
+
+
+def test_pixels_outside_the_workspace_box_are_dropped(frame):
+    P = _points(frame)
+    narrow = SceneLayout(SUPPORT, ((0.30, -0.20, SUPPORT - 0.01), (0.50, 0.0, 0.40)))  # the box object is outside
+    m, _ = workspace_mask(frame, narrow, Q_AWAY, WIDTH, MaskOptions(mode="workspace"))
+    assert not m[_on_box_top(P)].any()
+    np.testing.assert_array_equal(m, _in_box(P, *narrow.workspace))
+    low = SceneLayout(SUPPORT, ((0.30, -0.20, SUPPORT - 0.01), (0.70, 0.20, SUPPORT + 0.03)))  # below the box top
+    m, _ = workspace_mask(frame, low, Q_AWAY, WIDTH, MaskOptions(mode="foreground"))
+    assert not m[_on_box_top(P)].any()
+
+
+def test_no_support_no_height_test(frame):
+    """The handover has nothing below: foreground mode then keeps everything in the box (and no blob height
+    test either)."""
+    free = SceneLayout(None, WORKSPACE)
+    m, blob = workspace_mask(frame, free, Q_AWAY, WIDTH, MaskOptions(mode="foreground"), centre=TOP)
+    P = _points(frame)
+    near = _in_box(P, *WORKSPACE) & (np.linalg.norm(P[..., :2] - TOP[:2], axis=-1) < 0.08)
+    np.testing.assert_array_equal(m, near)
+    assert blob is not None and blob.count == int(near.sum())
+
+
+def test_radius_around_the_centre_and_the_blob(frame):
+    opts = MaskOptions(mode="workspace", track_radius=0.05)
+    m, blob = workspace_mask(frame, LAYOUT, Q_AWAY, WIDTH, opts, centre=TOP + [0.0, 0.0, 0.3])  # height ignored
+    P = _points(frame)
+    r = np.linalg.norm(P[..., :2] - TOP[:2], axis=-1)
+    np.testing.assert_array_equal(m, _in_box(P, *WORKSPACE) & (r < 0.05))
+    top = _on_box_top(P)  # 0.1 m square: its corners lie 0.071 m from its centre, outside the radius
+    assert (top & (r < 0.05)).sum() > 200 and m[top & (r < 0.05)].all()
+    assert (top & (r >= 0.05)).sum() > 10 and not m[top & (r >= 0.05)].any()
+    # the blob: the kept points above the support (the box's top and visible side), whatever the mode
+    above = m & (P[..., 2] > SUPPORT + 0.008)
+    assert isinstance(blob, Blob) and blob.count == int(above.sum())
+    np.testing.assert_allclose(blob.centroid, P[above].mean(0))
+    assert np.linalg.norm(blob.centroid[:2] - TOP[:2]) < 0.02 and SUPPORT + 0.03 < blob.centroid[2] < TOP[2] + 1e-6
+    far, none = workspace_mask(frame, LAYOUT, Q_AWAY, WIDTH, opts, centre=np.array([0.35, -0.15, 0.2]))
+    assert far.sum() > 0 and none is None  # only support there: no blob
+
+
+def test_robot_pixels_are_dropped():
+    ball = _hand_centre()
+    assert _in_box(ball[None], *WORKSPACE).all()
+    frame = _render(ball)
+    P = _points(frame)
+    on_ball = np.abs(np.linalg.norm(P - ball, axis=-1) - BALL_R) < 1e-6
+    assert on_ball.sum() > 100
+    opts = MaskOptions(mode="workspace")
+    away, _ = workspace_mask(frame, LAYOUT, Q_AWAY, WIDTH, opts)
+    over, _ = workspace_mask(frame, LAYOUT, Q_OVER, WIDTH, opts)
+    assert away[on_ball].all()  # the robot is elsewhere: the ball is an object like any other
+    assert not over[on_ball].any()  # the hand is there: its pixels are the robot's own
+    assert over[_on_box_top(P)].all()  # the object beside the hand stays
+    c, r = robot_spheres(Q_OVER, WIDTH)
+    robot = (np.linalg.norm(P[:, :, None, :] - c, axis=-1) < r).any(-1)
+    np.testing.assert_array_equal(over, away & ~robot)
+    # smaller spheres (the options' radii) keep the ball
+    small = MaskOptions(mode="workspace", link_radius=0.01, hand_radius=0.01, finger_radius=0.01)
+    tight, _ = workspace_mask(frame, LAYOUT, Q_OVER, WIDTH, small)
+    assert tight[on_ball].mean() > 0.5
+
+
+def test_region_and_cached_rays_give_the_same_mask(frame):
+    opts = MaskOptions(mode="foreground")
+    m, _ = workspace_mask(frame, LAYOUT, Q_AWAY, WIDTH, opts)
+    m2, _ = workspace_mask(frame, LAYOUT, Q_AWAY, WIDTH, opts, pixel_rays=rays(K, (H, W)))
+    np.testing.assert_array_equal(m, m2)
+    region = np.zeros((H, W), bool)
+    region[:, : W // 2] = True
+    m3, _ = workspace_mask(frame, LAYOUT, Q_AWAY, WIDTH, opts, region=region)
+    np.testing.assert_array_equal(m3, m & region)
+
+
+# ---------------------------------------------------------------------- Perceiver
+class FakeDetector:
+    """One grasp at the box top's centre, approaching along the camera's optical axis; records its input."""
+
+    def __init__(self, frame_name: str = "camera") -> None:
+        self.calls: list[tuple[RGBDFrame, np.ndarray]] = []
+        self.frame_name = frame_name
+
+    def detect(self, frame: RGBDFrame, mask: np.ndarray | None = None) -> GraspSet:
+        self.calls.append((frame, mask))
+        T_cw = np.linalg.inv(frame.T_world_cam)
+        t = T_cw[:3, :3] @ TOP + T_cw[:3, 3]
+        return GraspSet(t[None], np.eye(3)[None], [0.05], [0.02], [0.9], [7], frame=self.frame_name)
+
+
+def _state(q: np.ndarray = Q_AWAY, width: float = WIDTH) -> RobotState:
+    r = np.zeros(STATE_SIZE)
+    r[:7] = q
+    r[21] = width
+    return RobotState.from_obs(r)
+
+
+def test_perceive_returns_world_candidates_stamped_with_the_capture_time(frame):
+    det = FakeDetector()
+    perceiver = Perceiver(det, LAYOUT, MaskOptions(mode="foreground"))
+    p = perceiver.perceive(frame, _state(), centre=TOP)
+    assert p.detected and len(det.calls) == 1
+    seen_frame, seen_mask = det.calls[0]
+    assert seen_frame is frame
+    expected, blob = workspace_mask(frame, LAYOUT, Q_AWAY, WIDTH, MaskOptions(mode="foreground"), centre=TOP)
+    np.testing.assert_array_equal(seen_mask, expected)
+    np.testing.assert_array_equal(p.mask, expected)
+    assert p.blob is not None and p.blob.count == blob.count
+    assert p.stamp == 1.25 and p.grasps.frame == "world" and len(p.grasps) == 1
+    (c,) = p.candidates
+    assert c.stamp == 1.25  # the frame's capture time, not the time it was processed
+    np.testing.assert_allclose(c.position, TOP, atol=1e-9)
+    np.testing.assert_allclose(c.rotation, T_WC[:3, :3], atol=1e-9)  # approach = the optical axis
+    assert (c.width, c.score, c.depth, c.object_id) == (0.05, 0.9, 0.02, 7)
+    np.testing.assert_allclose(p.grasps.translations[0], c.position)
+
+
+def test_perceive_skips_the_detector_on_a_small_mask(frame):
+    det = FakeDetector()
+    p = Perceiver(det, LAYOUT, MaskOptions(mode="foreground")).perceive(frame, _state(), min_pixels=H * W + 1)
+    assert not p.detected and det.calls == []
+    assert len(p.grasps) == 0 and p.grasps.frame == "world" and p.candidates == ()
+    assert p.mask.sum() > 0 and p.stamp == 1.25
+
+
+def test_perceive_caches_the_rays_per_intrinsics(frame):
+    perceiver = Perceiver(FakeDetector(), LAYOUT)
+    r1 = perceiver.pixel_rays(frame)
+    assert perceiver.pixel_rays(_render(stamp=2.0)) is r1
+    np.testing.assert_array_equal(r1, rays(K, (H, W)))
+    K2 = K.copy()
+    K2[0, 0] = 150.0
+    other = RGBDFrame(frame.rgb, frame.depth, K2, T_WC, 3.0)
+    np.testing.assert_array_equal(perceiver.pixel_rays(other), rays(K2, (H, W)))
+
+
+# ---------------------------------------------------------------------- bad input
+@pytest.mark.parametrize("support, box, match", [
+    (0.1, ((0.7, -0.2, 0.0), (0.3, 0.2, 0.4)), "lo .* must be <= hi"),
+    (0.1, ((0.3, -0.2), (0.7, 0.2)), "workspace lo must have shape \\(3,\\)"),
+    (0.1, ((0.3, -0.2, np.nan), (0.7, 0.2, 0.4)), "must be finite"),
+    (0.1, (0.3, -0.2, 0.0), "pair of \\(3,\\) corners"),
+    (float("nan"), WORKSPACE, "support_height must be a finite height"),
+    ("table", WORKSPACE, "support_height must be a finite height"),
+])
+def test_bad_layouts_raise(support, box, match):
+    with pytest.raises(ValueError, match=match):
+        SceneLayout(support, box)
+
+
+def test_layout_is_read_only():
+    with pytest.raises(ValueError, match="read-only"):
+        LAYOUT.workspace[0][0] = 1.0
+    assert LAYOUT.lo.tolist() == list(WORKSPACE[0]) and LAYOUT.hi.tolist() == list(WORKSPACE[1])
+
+
+@pytest.mark.parametrize("kwargs, match", [
+    ({"mode": "everything"}, "mode must be one of foreground, workspace"),
+    ({"fg_height": -0.01}, "fg_height must be a number in \\[0.0, 0.05\\]"),
+    ({"track_radius": 2.0}, "track_radius must be a number in"),
+    ({"link_radius": "big"}, "link_radius must be a number"),
+])
+def test_bad_mask_options_raise(kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        MaskOptions(**kwargs)
+
+
+@pytest.mark.parametrize("kwargs, error, match", [
+    ({"region": np.ones((H, W + 1), bool)}, ValueError, "region must be a bool mask of the depth image's shape"),
+    ({"region": np.ones((H, W), np.uint8)}, ValueError, "region must be a bool mask"),
+    ({"centre": np.array([0.5, 0.1])}, ValueError, "mask centre .* must have shape \\(3,\\)"),
+    ({"centre": np.array([0.5, np.inf, 0.1])}, ValueError, "mask centre .* must be finite"),
+    ({"robot_q": np.zeros(6)}, ValueError, "robot_q .* must have shape \\(7,\\)"),
+    ({"gripper_width": -0.01}, ValueError, "gripper_width must be a finite opening"),
+    ({"pixel_rays": np.ones((H, W))}, ValueError, "pixel rays must have shape"),
+    ({"layout": WORKSPACE}, TypeError, "layout must be a SceneLayout"),
+    ({"options": {"mode": "foreground"}}, TypeError, "options must be MaskOptions"),
+    ({"frame": np.zeros((H, W))}, TypeError, "frame must be a dyngrasp.geometry.RGBDFrame"),
+])
+def test_bad_mask_input_raises(frame, kwargs, error, match):
+    args = {"frame": frame, "layout": LAYOUT, "robot_q": Q_AWAY, "gripper_width": WIDTH, "options": MaskOptions()}
+    args.update(kwargs)
+    with pytest.raises(error, match=match):
+        workspace_mask(**args)
+
+
+def test_bad_perceiver_input_raises(frame):
+    with pytest.raises(TypeError, match="detect\\(frame, mask\\) method"):
+        Perceiver(object(), LAYOUT)
+    with pytest.raises(TypeError, match="layout must be a SceneLayout"):
+        Perceiver(FakeDetector(), WORKSPACE)
+    p = Perceiver(FakeDetector(), LAYOUT)
+    with pytest.raises(TypeError, match="robot_state must be a dyngrasp.panda.RobotState"):
+        p.perceive(frame, Q_AWAY)
+    with pytest.raises(ValueError, match="min_pixels must be an integer >= 0"):
+        p.perceive(frame, _state(), min_pixels=-1)
+    with pytest.raises(ValueError, match="region must be a bool mask"):
+        p.perceive(frame, _state(), region=np.ones((H // 2, W), bool))
+    with pytest.raises(ValueError, match="camera-frame grasps, got frame 'world'"):
+        Perceiver(FakeDetector("world"), LAYOUT).perceive(frame, _state())
