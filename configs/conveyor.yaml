@@ -32,13 +32,15 @@ camera:
   dropout: 0.0                  # fraction of pixels with no reading
   latency_steps: 0              # control steps between capture and delivery
   frame_every: 1                # control steps per frame
+  sensor: ideal                 # ideal | stereo (active-stereo artefacts, dyngrasp.sensor_model)
+  depth_layout: hw              # hw: depth (H, W) | hw1: (H, W, 1), the image layout for CNN policies
 task:
   time_limit: 25.0              # s
   lift_height: 0.10             # m above the pick height
   hold_time: 1.0                # s held between both fingers
   reward_mode: sparse           # sparse | dense
 conveyor:
-  speed: 0.05                   # m/s, in (0, 0.3]
+  speed: 0.05                   # m/s, in (0, 1.0]
   motion: constant              # constant | stop_and_go | varying | curved
   num_objects: 3
   spacing: 0.3                  # m between objects along the belt

@@ -32,6 +32,8 @@ camera:
   dropout: 0.0                  # fraction of pixels with no reading
   latency_steps: 0              # control steps between capture and delivery
   frame_every: 1                # control steps per frame
+  sensor: ideal                 # ideal | stereo (active-stereo artefacts, dyngrasp.sensor_model)
+  depth_layout: hw              # hw: depth (H, W) | hw1: (H, W, 1), the image layout for CNN policies
 task:
   time_limit: 15.0              # s
   lift_height: 0.10             # m above the pick height

@@ -1,10 +1,18 @@
 """RGB-D sensor: intrinsics, pose (fixed eye-to-hand or on the wrist), renderer,
-depth noise, pixel dropout and latency.
+sensor model, depth noise, pixel dropout and latency.
 
 ``K`` is the 3x3 pinhole matrix, ``T_world_cam`` the 4x4 pose of the OpenCV camera
 frame (x right, y down, z forward). Depth is metres along z, 0 where there is no
 reading. Frames are captured every ``frame_every`` control steps and delivered
 ``latency_steps`` control steps after capture.
+
+Depth goes through, in this order: the renderer (exact depth); the sensor model
+(``camera.sensor``: ``ideal`` leaves it unchanged, ``stereo`` applies
+:func:`dyngrasp.sensor_model.stereo_depth` with the RGB image: occlusion shadows, invalid
+edges, range-dependent noise, dark-surface dropout; it must see the exact depth to find
+shadows and edges); Gaussian ``depth_noise``; then pixel ``dropout``. Every random draw
+comes from the env's seeded RNG, so a seed reproduces the frames exactly. Frames keep
+(H, W) depth whatever ``camera.depth_layout`` is: the layout only shapes the observation.
 """
 
 from __future__ import annotations
@@ -15,6 +23,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from dyngrasp.geometry import RGBDFrame, intrinsics_from_fov, look_at
+from dyngrasp.sensor_model import stereo_depth
 
 from .config import CameraConfig
 from .render import RaycastRenderer
@@ -82,12 +91,15 @@ class RGBDCamera:
             rgb, buf, seg = self.sim.render_tiny(cfg.width, cfg.height, view, proj)
             depth = cfg.far * cfg.near / (cfg.far - (cfg.far - cfg.near) * buf)
             depth = np.where(buf >= 1.0 - 1e-7, 0.0, depth).astype(np.float32)
-        depth = self._corrupt(depth, rng)
+        depth = self._corrupt(depth, rgb, rng)
         self.last_segmentation = seg
         return RGBDFrame(rgb=rgb, depth=depth, K=self.K.copy(), T_world_cam=T, stamp=self.sim.time)
 
-    def _corrupt(self, depth: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    def _corrupt(self, depth: np.ndarray, rgb: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+        """Sensor model, then depth noise, then dropout (see the module docstring)."""
         cfg = self.cfg
+        if cfg.sensor == "stereo":
+            depth = stereo_depth(depth, self.K, rng, rgb=rgb)
         valid = depth > 0
         if cfg.depth_noise > 0:
             depth = depth + rng.normal(0.0, cfg.depth_noise, depth.shape).astype(np.float32) * valid

@@ -18,6 +18,8 @@ from typing import Any
 
 import yaml
 
+from dyngrasp.sensor_model import SENSORS
+
 __all__ = [
     "SimConfig",
     "RobotConfig",
@@ -30,7 +32,13 @@ __all__ = [
     "load_config",
     "config_dir",
     "ConfigError",
+    "DEPTH_LAYOUTS",
+    "MAX_BELT_SPEED",
 ]
+
+
+DEPTH_LAYOUTS = ("hw", "hw1")
+MAX_BELT_SPEED = 1.0  # m/s
 
 
 class ConfigError(ValueError):
@@ -84,7 +92,12 @@ class CameraConfig:
     """RGB-D sensor. Pose as eye/target points (world, m) for the fixed mount; for
     the wrist mount, ``wrist_offset`` (m) and ``wrist_pitch_deg`` place it on the hand.
     ``frame_every`` control steps between frames; ``latency_steps`` control steps
-    between capture and delivery; ``depth_noise`` is the std of Gaussian depth noise (m)."""
+    between capture and delivery; ``depth_noise`` is the std of Gaussian depth noise (m).
+
+    Depth pipeline, in this order: render (exact depth) -> ``sensor`` (``ideal``: unchanged;
+    ``stereo``: :func:`dyngrasp.sensor_model.stereo_depth`, which needs the exact depth to find
+    occlusion shadows and edges) -> ``depth_noise`` -> ``dropout``, all drawn from the env's
+    seeded RNG. ``depth_layout``: ``hw`` gives depth as (H, W), ``hw1`` as (H, W, 1)."""
 
     mount: str
     width: int
@@ -101,10 +114,14 @@ class CameraConfig:
     dropout: float
     latency_steps: int
     frame_every: int
+    sensor: str
+    depth_layout: str
 
     def validate(self) -> None:
         _choice(self, "mount", ("fixed", "wrist"))
         _choice(self, "renderer", ("auto", "raycast", "tiny"))
+        _choice(self, "sensor", SENSORS)
+        _choice(self, "depth_layout", DEPTH_LAYOUTS)
         _positive(self, "width", "height", "fov_y_deg", "near", "far", "frame_every")
         if self.far <= self.near:
             raise ConfigError("camera.far must exceed camera.near")
@@ -152,8 +169,8 @@ class ConveyorConfig:
     curve_radius: float
 
     def validate(self) -> None:
-        if not 0 < self.speed <= 0.3:
-            raise ConfigError(f"conveyor.speed must be in (0, 0.3] m/s, got {self.speed}")
+        if not 0 < self.speed <= MAX_BELT_SPEED:
+            raise ConfigError(f"conveyor.speed must be in (0, {MAX_BELT_SPEED}] m/s, got {self.speed}")
         _choice(self, "motion", ("constant", "stop_and_go", "varying", "curved"))
         _positive(self, "num_objects", "spacing", "belt_width", "belt_height", "go_time", "curve_radius")
         if self.stop_time < 0 or self.lateral_range < 0:

@@ -52,8 +52,9 @@ class GraspEnv(gym.Env, EzPickle):
         obs = {"robot": spaces.Box(-ROBOT_BOUND, ROBOT_BOUND, (STATE_SIZE,), np.float32)}
         if cfg.obs_mode == "rgbd":
             h, w = cfg.camera.height, cfg.camera.width
+            depth_shape = (h, w, 1) if cfg.camera.depth_layout == "hw1" else (h, w)
             obs = {"rgb": spaces.Box(0, 255, (h, w, 3), np.uint8),
-                   "depth": spaces.Box(0.0, cfg.camera.far, (h, w), np.float32), **obs}
+                   "depth": spaces.Box(0.0, cfg.camera.far, depth_shape, np.float32), **obs}
         self.observation_space = spaces.Dict(obs)
         self._view_K = intrinsics_from_fov(_VIEW["width"], _VIEW["height"], _VIEW["fov"])
         self._view_T = look_at([1.35, -0.9, 1.0], [0.45, 0.0, 0.1])
@@ -147,7 +148,8 @@ class GraspEnv(gym.Env, EzPickle):
         if frame is None:
             return {"robot": robot}
         # copies: a frame is reused while latency or frame_every hold it, and observations must not alias
-        return {"rgb": frame.rgb.copy(), "depth": frame.depth.copy(), "robot": robot}
+        depth = frame.depth[..., None] if self.cfg.camera.depth_layout == "hw1" else frame.depth
+        return {"rgb": frame.rgb.copy(), "depth": depth.copy(), "robot": robot}
 
     def _info(self, ev: dict | None = None) -> dict:
         ev = self.task.evaluate() if ev is None else ev
@@ -159,17 +161,22 @@ class GraspEnv(gym.Env, EzPickle):
         return info
 
     def frame(self, obs: dict) -> RGBDFrame:
-        """The observation's images as an :class:`RGBDFrame` (with the camera's K and current pose)."""
+        """The observation's images as an :class:`RGBDFrame` (with the camera's K and current pose);
+        depth is (H, W) in either ``camera.depth_layout``."""
         last = self.camera.last
         T = last.T_world_cam if last is not None else self.camera.T_world_cam
         return obs_to_frame(obs, self.camera.K, T, last.stamp if last is not None else 0.0)
 
 
 def obs_to_frame(obs: dict, K: np.ndarray, T_world_cam: np.ndarray, stamp: float = 0.0) -> RGBDFrame:
-    """Turn an RGB-D observation into a :class:`dyngrasp.geometry.RGBDFrame`."""
+    """Turn an RGB-D observation into a :class:`dyngrasp.geometry.RGBDFrame`; depth (H, W) or (H, W, 1)
+    (``camera.depth_layout="hw1"``) becomes (H, W)."""
     if "rgb" not in obs or "depth" not in obs:
         raise ValueError("this observation holds no images (obs_mode='state'); make the env with obs_mode='rgbd'")
-    return RGBDFrame(rgb=obs["rgb"], depth=obs["depth"], K=K, T_world_cam=T_world_cam, stamp=stamp)
+    depth = np.asarray(obs["depth"])
+    if depth.ndim == 3 and depth.shape[-1] == 1:
+        depth = depth[..., 0]
+    return RGBDFrame(rgb=obs["rgb"], depth=depth, K=K, T_world_cam=T_world_cam, stamp=stamp)
 
 
 def _nest(kwargs: dict) -> dict:

@@ -7,11 +7,12 @@ from .core import GraspEnv
 __all__ = ["ConveyorGraspEnv", "HandoverGraspEnv", "ClutterGraspEnv"]
 
 _COMMON = """
-    **Observation** (``Dict``): ``rgb`` uint8 (H, W, 3) and ``depth`` float32 (H, W) in metres
-    (0 = no reading) from the RGB-D sensor (default 640x360, one frame per control step,
-    fixed eye-to-hand; ``camera.mount="wrist"`` puts it on the hand), and ``robot`` float32
-    (22,): 7 joint positions (rad), 7 joint velocities (rad/s), end-effector position (m)
-    and quaternion (x, y, z, w) in the world frame, gripper opening (m); clipped to +-10.
+    **Observation** (``Dict``): ``rgb`` uint8 (H, W, 3) and ``depth`` float32 (H, W), or
+    (H, W, 1) with ``camera.depth_layout="hw1"``, in metres (0 = no reading) from the
+    RGB-D sensor (default 640x360, one frame per control step, fixed eye-to-hand;
+    ``camera.mount="wrist"`` puts it on the hand), and ``robot`` float32 (22,): 7 joint
+    positions (rad), 7 joint velocities (rad/s), end-effector position (m) and quaternion
+    (x, y, z, w) in the world frame, gripper opening (m); clipped to +-10.
     ``obs_mode="state"`` keeps only ``robot``. The camera's ``K`` (3x3) and
     ``T_world_cam`` (4x4) are ``env.unwrapped.camera.K`` / ``.T_world_cam`` and in the
     reset ``info`` (``camera_K``, ``camera_T_world_cam``); ``env.unwrapped.frame(obs)``
@@ -45,10 +46,34 @@ _COMMON = """
     (``conveyor={{"speed": 0.1}}``) or dotted names (``**{{"conveyor.speed": 0.1}}``):
     ``obs_mode``, ``objects`` (``seen``/``similar``/``novel``/``all`` or a folder of URDF/OBJ
     files), ``sim``, ``robot``, ``camera`` (``renderer``: ``auto``/``raycast``/``tiny``,
-    ``depth_noise``, ``dropout``, ``latency_steps``, ``frame_every``, ...), ``task`` and the
+    ``sensor``, ``depth_layout``, ``depth_noise``, ``dropout``, ``latency_steps``,
+    ``frame_every``, ...), ``task`` and the
     scene section; plus ``render_mode`` (``"human"`` opens the PyBullet GUI,
     ``"rgb_array"`` returns a third-person 480x360 view). Unknown keys raise
     ``ConfigError`` listing the valid ones.
+
+    **Depth sensor** (``camera.sensor``): ``ideal`` (default) gives the renderer's exact
+    depth; ``stereo`` passes it through the active-stereo model
+    :func:`dyngrasp.sensor_model.stereo_depth` (occlusion shadows, invalid depth edges,
+    noise growing with range squared, dropout on dark surfaces). Order: render, sensor
+    model, ``depth_noise``, ``dropout``; all draws come from the RNG seeded by
+    ``reset(seed=...)``, so a seed reproduces an episode exactly.
+
+    **Depth layout and Stable-Baselines3** (``camera.depth_layout``): ``hw`` (default) gives
+    ``depth`` as (H, W); ``hw1`` as (H, W, 1) float32, the 3-D image shape SB3's CNN
+    extractors accept (``env.unwrapped.frame(obs)`` gives (H, W) depth in both). SB3 only
+    treats uint8 spaces bounded [0, 255] as images by default, so float depth needs, with
+    ``MultiInputPolicy``: ``policy_kwargs=dict(normalize_images=False)`` (else the depth goes
+    to an MLP, not a CNN). That switch turns off SB3's /255 scaling and its automatic
+    channels-last to channels-first transpose (``VecTransposeImage``) for every image
+    key, ``rgb`` included, while ``NatureCNN`` reads channels from the first axis. So the
+    user must also give the policy channels-first, scaled images, e.g. an observation
+    wrapper that turns ``rgb`` into float32 (3, H, W) in [0, 1] and ``depth`` into
+    (1, H, W) (optionally divided by ``camera.far``). Alternatively keep SB3's default
+    preprocessing by quantising depth to uint8: a wrapper mapping ``depth`` to
+    ``Box(0, 255, (H, W, 1), uint8)``, for example ``round(255 * depth / camera.far)``.
+    SB3's ``check_env`` warns that the float depth Box "seems to be an image" but is not
+    uint8; that warning is expected with float depth.
 """
 
 
@@ -58,7 +83,7 @@ class ConveyorGraspEnv(GraspEnv):
     **Description**: a belt 0.3 m wide runs along world +y at x = 0.5 m in front of a
     Franka Panda. Objects (default 3, 0.3 m apart) enter at y = -0.45 m with random
     lateral offset (+-8 cm) and yaw and ride the belt by friction (the belt is a slab on
-    a driven prismatic joint). ``conveyor.speed`` in (0, 0.3] m/s (default 0.05).
+    a driven prismatic joint). ``conveyor.speed`` in (0, 1.0] m/s (default 0.05).
     ``conveyor.motion``: ``constant``, ``stop_and_go`` (3 s moving, 1.5 s stopped, cosine
     ramps), ``varying`` (smooth random speed between 0.4x and 1.6x), ``curved`` (each
     object on its own driven platform along an arc of radius 0.55 m around the base).

@@ -249,7 +249,7 @@ def test_unknown_kwarg_names_valid_keys():
         gym.make("ConveyorGrasp-v0", conveyor={"speedd": 0.1})
 
 
-@pytest.mark.parametrize("speed", [0.0, -0.1, 0.5])
+@pytest.mark.parametrize("speed", [0.0, -0.1, 1.5])
 def test_bad_speed(speed):
     with pytest.raises(ConfigError, match="conveyor.speed"):
         gym.make("ConveyorGrasp-v0", conveyor={"speed": speed})
