@@ -42,7 +42,8 @@ from .pointcloud import rays
 from .tracking import Candidate, candidates_from_grasps
 from .validation import finite_vector, workspace_box
 
-__all__ = ["SceneLayout", "MaskOptions", "Blob", "Perception", "Perceiver", "workspace_mask", "world_points"]
+__all__ = ["SceneLayout", "SceneDescription", "MaskOptions", "Blob", "Perception", "Perceiver", "workspace_mask",
+           "world_points"]
 
 MASK_MODES = ("foreground", "workspace")
 
@@ -78,6 +79,48 @@ class SceneLayout:
     def hi(self) -> np.ndarray:
         """(3,) the workspace box's high corner (world, m)."""
         return self.workspace[1]
+
+
+@dataclass(frozen=True)
+class SceneDescription:
+    """Everything a policy may know of a scene besides its observations and ``frame(obs)`` (the K, pose and stamp
+    of the observation's camera frame): what ``GraspEnv.scene_description(margin, max_height)`` returns, and what a
+    real robot's setup would give. Simulator-free; checked on construction (``ValueError``).
+
+    ``scene``: the scene's name (``clutter``, ``conveyor``, ``handover``); ``layout``: its :class:`SceneLayout`
+    (support height and workspace box, grown by ``margin`` m and topped ``max_height`` m above the support as the
+    scene allows, see ``GraspEnv.scene_description``); ``margin`` and ``max_height``: those two values (m);
+    ``control_dt``: seconds per ``step``; ``max_linear_speed`` (m/s) and ``max_angular_speed`` (rad/s): the
+    end-effector twist an action of 1 commands; ``control_mode`` (``ee_twist`` or ``joint_velocity``) and
+    ``obs_mode`` (``rgbd`` or ``state``); ``camera_K``: the camera's 3x3 intrinsics (read-only float64)."""
+
+    scene: str
+    layout: SceneLayout
+    margin: float
+    max_height: float
+    control_dt: float
+    max_linear_speed: float
+    max_angular_speed: float
+    control_mode: str
+    obs_mode: str
+    camera_K: np.ndarray
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.layout, SceneLayout):
+            raise ValueError(f"SceneDescription.layout must be a SceneLayout, got {type(self.layout).__name__}")
+        for name in ("margin", "max_height", "control_dt", "max_linear_speed", "max_angular_speed"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float, np.floating, np.integer)) \
+                    or not math.isfinite(float(v)) or float(v) < 0.0:
+                raise ValueError(f"SceneDescription.{name} must be a finite number >= 0, got {v!r}")
+            object.__setattr__(self, name, float(v))
+        if self.control_dt <= 0.0:
+            raise ValueError(f"SceneDescription.control_dt must be > 0 s, got {self.control_dt!r}")
+        K = np.array(self.camera_K, dtype=np.float64)
+        if K.shape != (3, 3) or not np.isfinite(K).all():
+            raise ValueError(f"SceneDescription.camera_K must be a finite 3x3 matrix, got shape {K.shape}")
+        K.setflags(write=False)
+        object.__setattr__(self, "camera_K", K)
 
 
 @dataclass(frozen=True)

@@ -12,6 +12,7 @@ from gymnasium import spaces
 from gymnasium.utils import EzPickle
 
 from dyngrasp.geometry import RGBDFrame, intrinsics_from_fov, look_at
+from dyngrasp.perception import SceneDescription, SceneLayout
 
 from .camera import RGBDCamera
 from .config import ConfigError, EnvConfig, load_config
@@ -160,12 +161,51 @@ class GraspEnv(gym.Env, EzPickle):
             info["frame_stamp"] = self.camera.last.stamp
         return info
 
+    def scene_description(self, margin: float = 0.0, max_height: float = 0.3) -> SceneDescription:
+        """The public description of this scene (:class:`dyngrasp.perception.SceneDescription`): all a policy
+        may know besides the observation and :meth:`frame` (no privileged state). Its ``layout`` is the support
+        height (None: nothing below) and the workspace box (lo, hi) in the world (m): clutter: the table square
+        grown by ``margin`` m on each side, from 1 cm below the table top to ``max_height``; conveyor: the belt's
+        stretch in front of the arm (from 0.15 m past ``start_y`` to 0.12 m before ``reach_y``, the belt's width;
+        ``margin`` does not apply), or, with ``motion="curved"``, the platforms' arc (x in [0, r + 0.15], y in
+        [-r - margin, r + margin], r = ``curve_radius``), from 1 cm below the belt top to ``max_height`` above
+        it; handover: the fixed region the giver brings objects to, x in [0.3, 0.75], y in [-0.3, 0.3], z in
+        [0.12, 0.55] (neither argument applies). ``margin`` and ``max_height`` are the caller's choice (a
+        policy's options); the rule that applies them is the scene's. Also: ``control_dt``, the action's
+        ``max_linear_speed`` / ``max_angular_speed``, ``control_mode``, ``obs_mode`` and the camera's K."""
+        cfg = self.cfg
+        return SceneDescription(
+            scene=self.scene, layout=_scene_layout(self.scene, cfg, margin, max_height), margin=margin,
+            max_height=max_height, control_dt=self.control_dt, max_linear_speed=cfg.robot.max_linear_speed,
+            max_angular_speed=cfg.robot.max_angular_speed, control_mode=cfg.robot.control_mode,
+            obs_mode=cfg.obs_mode, camera_K=self.camera.K)
+
     def frame(self, obs: dict) -> RGBDFrame:
         """The observation's images as an :class:`RGBDFrame` (with the camera's K and current pose);
         depth is (H, W) in either ``camera.depth_layout``."""
         last = self.camera.last
         T = last.T_world_cam if last is not None else self.camera.T_world_cam
         return obs_to_frame(obs, self.camera.K, T, last.stamp if last is not None else 0.0)
+
+
+def _scene_layout(scene: str, cfg: EnvConfig, margin: float, max_height: float) -> SceneLayout:
+    """The layout of :meth:`GraspEnv.scene_description` for the scene ``scene`` of the config ``cfg``."""
+    m, top = margin, max_height
+    s = cfg.scene
+    if scene == "clutter":
+        half = s.workspace / 2 + m
+        c = np.asarray(s.centre, float)
+        return SceneLayout(0.0, np.array([[c[0] - half, c[1] - half, -0.01], [c[0] + half, c[1] + half, top]]))
+    if scene == "conveyor":
+        z = float(s.belt_height)
+        if s.motion == "curved":  # platforms on an arc around the base
+            r = s.curve_radius
+            return SceneLayout(z, np.array([[0.0, -r - m, z - 0.01], [r + 0.15, r + m, z + top]]))
+        half = s.belt_width / 2
+        return SceneLayout(z, np.array([[s.belt_x - half, s.start_y + 0.15, z - 0.01],
+                                        [s.belt_x + half, s.reach_y - 0.12, z + top]]))
+    # handover (not tuned): the region the giver brings objects to
+    return SceneLayout(None, np.array([[0.3, -0.3, 0.12], [0.75, 0.3, 0.55]]))
 
 
 def obs_to_frame(obs: dict, K: np.ndarray, T_world_cam: np.ndarray, stamp: float = 0.0) -> RGBDFrame:

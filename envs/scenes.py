@@ -16,8 +16,16 @@ _COMMON = """
     ``obs_mode="state"`` keeps only ``robot``. The camera's ``K`` (3x3) and
     ``T_world_cam`` (4x4) are ``env.unwrapped.camera.K`` / ``.T_world_cam`` and in the
     reset ``info`` (``camera_K``, ``camera_T_world_cam``); ``env.unwrapped.frame(obs)``
-    gives a :class:`dyngrasp.geometry.RGBDFrame`. Privileged ground truth (object names,
-    poses, velocities, extents) is only in ``info["objects"]``.
+    gives a :class:`dyngrasp.geometry.RGBDFrame` (K, pose and capture stamp of the
+    observation's frame). Privileged ground truth (object names, poses, velocities,
+    extents) is only in ``info["objects"]``.
+
+    **Public scene description** (``env.unwrapped.scene_description(margin=0.0,
+    max_height=0.3)``, a :class:`dyngrasp.perception.SceneDescription`): the scene's name,
+    its layout (support height, workspace box; the ``margin`` and ``max_height`` m it is
+    grown by where the scene allows), ``control_dt``, the action's speed limits, the
+    control and observation modes and the camera's K. With the observation and
+    ``frame(obs)`` it is all a non-privileged policy uses (no other env attribute).
 
     **Action** (``Box(-1, 1, (7,))`` for ``robot.control_mode="ee_twist"``, the default):
     a world-frame end-effector twist (vx, vy, vz, wx, wy, wz) scaled by

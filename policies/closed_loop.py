@@ -1,8 +1,10 @@
 """Perception-driven closed-loop grasping (the seed paper's Algorithm 1) for ``dyngrasp bench``.
 
-Uses only the observation (RGB-D images and the robot state) and the camera's intrinsics and pose
-(``env.unwrapped.frame(obs)``), plus the scene's known layout (``cfg``: where the table or belt is and
-how large the workspace is). It never reads ``info`` (no object poses, no contacts).
+Uses only the observation (RGB-D images and the robot state), the camera's intrinsics, pose and stamp
+(``env.unwrapped.frame(obs)``) and the scene's public description (``env.unwrapped.scene_description(margin,
+max_height)``: the support height and workspace box, grown by the ``workspace_margin`` and ``max_height``
+options, the control period, the action's speed limits, the control and observation modes, K). No other env
+attribute is read (``tests/test_public_interface.py`` checks it), and never ``info`` (no object poses, no contacts).
 
 Each detection (every ``detect_every`` control steps, when the camera delivered a new frame):
 
@@ -15,7 +17,7 @@ Each detection (every ``detect_every`` control steps, when the camera delivered 
    test collisions on the masked cloud) keeps them (:func:`dyngrasp.perception.workspace_mask`);
 2. ``detector.detect(frame, mask)``; the grasps go to the world frame (steps 1 and 2 are a
    :class:`dyngrasp.perception.Perceiver` given the :class:`~dyngrasp.perception.SceneLayout` of
-   :func:`scene_layout`) and are kept when the Panda can execute them: approach within ``max_tilt_deg``
+   the scene description) and are kept when the Panda can execute them: approach within ``max_tilt_deg``
    of straight down, width at most ``max_width``, the EE target within the arm's reach and the workspace;
    the EE target is raised to the floor over the support where needed; sorted by score (grasps within
    3 cm of an earlier failed grasp lose 1 per failure, so that a retry takes something else);
@@ -48,7 +50,7 @@ from scipy.spatial.transform import Rotation
 
 from dyngrasp.detection.registry import DETECTORS, detector_config, make_detector
 from dyngrasp.panda import RobotState
-from dyngrasp.perception import MaskOptions, Perceiver, SceneLayout, workspace_mask
+from dyngrasp.perception import MaskOptions, Perceiver, workspace_mask
 from dyngrasp.registry import OptionError
 
 from .options import ClosedLoopOptions
@@ -67,7 +69,7 @@ from .servo import (
     twist_action,
 )
 
-__all__ = ["ClosedLoopPolicy", "scene_layout"]
+__all__ = ["ClosedLoopPolicy"]
 
 # ``mask`` (ClosedLoopOptions): ``foreground`` = workspace pixels ``fg_height`` above the support; ``workspace`` =
 # the whole workspace box, support included; ``auto`` = foreground for rngnet, workspace for the others.
@@ -80,42 +82,19 @@ CONFIRM = (3, 0.4)  # detections and seconds a target must be tracked for before
 HOLD_TIME = 1.6  # s held up (success needs 1.0 s held 0.10 m up)
 
 
-def scene_layout(scene: str, cfg, margin: float, max_height: float) -> SceneLayout:
-    """The public layout of the scene ``scene`` (clutter | conveyor | handover) of the env config ``cfg``
-    (``env.unwrapped.cfg``): the support height (None: nothing below) and the workspace box (lo, hi) in the
-    world (m), from the scene's layout (the table square and the curved belt's arc grown by ``margin`` m, the
-    straight belt's stretch in front of the arm), its top ``max_height`` (m) above the support."""
-    m, top = margin, max_height
-    s = cfg.scene
-    if scene == "clutter":
-        half = s.workspace / 2 + m
-        c = np.asarray(s.centre, float)
-        return SceneLayout(0.0, np.array([[c[0] - half, c[1] - half, -0.01], [c[0] + half, c[1] + half, top]]))
-    if scene == "conveyor":
-        z = float(s.belt_height)
-        if s.motion == "curved":  # platforms on an arc around the base
-            r = s.curve_radius
-            return SceneLayout(z, np.array([[0.0, -r - m, z - 0.01], [r + 0.15, r + m, z + top]]))
-        half = s.belt_width / 2
-        return SceneLayout(z, np.array([[s.belt_x - half, s.start_y + 0.15, z - 0.01],
-                                        [s.belt_x + half, s.reach_y - 0.12, z + top]]))
-    # handover (not tuned): the region the giver brings objects to
-    return SceneLayout(None, np.array([[0.3, -0.3, 0.12], [0.75, 0.3, 0.55]]))
-
-
 class ClosedLoopPolicy:
     """Detector -> association/velocity -> servo -> close -> lift. ``act(obs, info)`` ignores ``info``."""
 
     def __init__(self, env, options: ClosedLoopOptions | None = None) -> None:
-        u = env.unwrapped
+        u = env.unwrapped  # only scene_description() and frame(obs) are used (tests/test_public_interface.py)
         options = options or ClosedLoopOptions()
         opts = asdict(options)
-        if u.cfg.robot.control_mode != "ee_twist":
-            raise ValueError("the closed_loop policy drives robot.control_mode='ee_twist', got "
-                             f"{u.cfg.robot.control_mode!r}")
-        if u.cfg.obs_mode != "rgbd":
+        desc = u.scene_description(margin=opts["workspace_margin"], max_height=opts["max_height"])
+        if desc.control_mode != "ee_twist":
+            raise ValueError(f"the closed_loop policy drives robot.control_mode='ee_twist', got {desc.control_mode!r}")
+        if desc.obs_mode != "rgbd":
             raise ValueError("the closed_loop policy sees through the camera: make the env with obs_mode='rgbd' "
-                             f"(got obs_mode={u.cfg.obs_mode!r})")
+                             f"(got obs_mode={desc.obs_mode!r})")
         name = opts["detector"]
         valid = ", ".join(DETECTORS.names(privileged=False))
         if name not in DETECTORS:
@@ -135,11 +114,12 @@ class ClosedLoopPolicy:
         # detectors fit the support plane and test collisions on the masked cloud: the support stays in
         self.mask_mode = opts["mask"] if opts["mask"] != "auto" else ("foreground" if name == "rngnet" else "workspace")
         self.env = u
-        self.scene = u.scene
-        self.vmax, self.wmax = u.cfg.robot.max_linear_speed, u.cfg.robot.max_angular_speed
-        self.dt = u.control_dt
-        self.K = np.asarray(u.camera.K, float)
-        self.layout = scene_layout(self.scene, u.cfg, opts["workspace_margin"], opts["max_height"])
+        self.description = desc
+        self.scene = desc.scene
+        self.vmax, self.wmax = desc.max_linear_speed, desc.max_angular_speed
+        self.dt = desc.control_dt
+        self.K = np.asarray(desc.camera_K, float)
+        self.layout = desc.layout
         self.support_z, self.box = self.layout.support_height, self.layout.workspace
         self.mask_options = MaskOptions(mode=self.mask_mode, fg_height=opts["fg_height"],
                                         track_radius=opts["track_radius"])
