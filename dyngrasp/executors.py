@@ -264,16 +264,12 @@ def run_jobs(fn: Callable[[Any], Any], jobs: Sequence[Any], *, key: Callable[[An
             on_result(by_key[k], results[k])
     t0 = time.perf_counter()
     try:
-        if not todo:
-            pass
-        elif executor == "serial":
+        if todo and executor == "serial":
             if initializer is not None:
                 initializer()
             _serial(fn, todo, done, info)
-        elif executor == "process":
-            _process(fn, todo, done, info, initializer)
-        else:
-            _ray(fn, todo, done, info, initializer)
+        elif todo:
+            (_process if executor == "process" else _ray)(fn, todo, done, info, initializer)
     finally:
         out.close()
     info.run_s = time.perf_counter() - t0 - info.startup_s

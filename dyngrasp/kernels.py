@@ -43,13 +43,12 @@ def _cache_dir(source: str) -> Path:
     if env:
         return Path(env)
     here = Path(source).resolve().parent / "__pycache__"
+    fallback = Path(tempfile.gettempdir()) / "dyngrasp-numba"
     try:
         here.mkdir(exist_ok=True)
-        if os.access(here, os.W_OK):
-            return here
-    except OSError:
-        pass
-    return Path(tempfile.gettempdir()) / "dyngrasp-numba"
+    except OSError:  # a read-only install
+        return fallback
+    return here if os.access(here, os.W_OK) else fallback
 
 
 @contextlib.contextmanager

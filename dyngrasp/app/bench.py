@@ -23,7 +23,7 @@ import yaml
 from ..evaluation.stats import summarize
 from ..executors import EXECUTORS, ExecutorError, WorkerDied, run_jobs
 from ..registry import OptionError
-from .jobs import EpisodeJob, JobError, run_episode
+from .jobs import EpisodeJob, JobError, check_env_id, run_episode
 
 __all__ = [
     "BenchError",
@@ -195,14 +195,12 @@ def run_options_from_args(args: argparse.Namespace) -> RunOptions:
 
 def _check_request(env_id: str, policy_name: str, policy_options: dict[str, Any] | None) -> None:
     """Unknown envs, policies and policy options fail here, before any worker starts."""
-    import envs
     import policies
 
-    if env_id not in envs.ENV_IDS:
-        raise BenchError(f"unknown env {env_id!r}; valid envs: {', '.join(envs.ENV_IDS)}")
     try:
+        check_env_id(env_id)
         policies.POLICIES.options(policy_name, policy_options)
-    except OptionError as e:
+    except (JobError, OptionError) as e:
         raise BenchError(str(e)) from None
 
 
@@ -263,7 +261,7 @@ def run_episodes(
     _check_request(env_id, policy_name, policy_options)
     t0 = time.perf_counter()
     jobs = [EpisodeJob(env_id, seed + i, policy_name, policy_options, overrides, run.threads,
-                       video if (video and i == 0) else None) for i in range(episodes)]
+                       video if (video and i == 0) else None, render=bool(video)) for i in range(episodes)]
     header = {"env": env_id, "policy": policy_name, "policy_options": policy_options, "overrides": overrides,
               "threads": run.threads}
     bar = tqdm(total=episodes, desc=f"{env_id} {policy_name}", unit="ep", disable=not progress,

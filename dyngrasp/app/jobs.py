@@ -18,7 +18,7 @@ from typing import Any
 
 from .io import stdout_to_stderr
 
-__all__ = ["EpisodeJob", "run_episode", "make_env", "JobError", "MAX_VIDEO_FRAMES", "CLUTTER_KEYS",
+__all__ = ["EpisodeJob", "run_episode", "make_env", "check_env_id", "JobError", "MAX_VIDEO_FRAMES", "CLUTTER_KEYS",
            "pin_threads"]
 
 MAX_VIDEO_FRAMES = 600
@@ -34,7 +34,8 @@ class EpisodeJob:
     """One episode: ``gym.make(env_id, **overrides)``, ``reset(seed=seed)``, ``policy`` with ``policy_options``
     until the episode ends. ``threads``: torch's thread count in the worker. ``video``: write the episode's
     ``rgb_array`` frames (at most :data:`MAX_VIDEO_FRAMES`) to this file; rendering does not change the
-    episode."""
+    episode. ``render``: make the env with ``render_mode="rgb_array"`` (set on every job of a run that records
+    a video, so that the worker builds one env and policy for all of them, not one for the video's job)."""
 
     env_id: str
     seed: int
@@ -43,12 +44,17 @@ class EpisodeJob:
     overrides: dict[str, Any] = field(default_factory=dict)
     threads: int = 1
     video: str | None = None
+    render: bool = False
+
+    def __post_init__(self) -> None:
+        if self.video and not self.render:
+            raise ValueError("an EpisodeJob with a video needs render=True")
 
     def spec(self) -> str:
         """What the worker's env and policy depend on (everything but the seed and the video), as text."""
         d = asdict(self)
         d.pop("seed")
-        d["render"] = d.pop("video") is not None
+        d.pop("video")
         return json.dumps(d, sort_keys=True, default=str)
 
 
@@ -60,6 +66,14 @@ def pin_threads(n: int) -> None:
         torch.set_num_threads(n)
 
 
+def check_env_id(env_id: str) -> None:
+    """Raise :class:`JobError` naming the valid ids when ``env_id`` is not a dyngrasp scene."""
+    import envs
+
+    if env_id not in envs.ENV_IDS:
+        raise JobError(f"unknown env {env_id!r}; valid envs: {', '.join(envs.ENV_IDS)}")
+
+
 def make_env(env_id: str, overrides: dict[str, Any] | None = None, render_mode: str | None = None) -> Any:
     """``gym.make(env_id, render_mode=..., **overrides)``; unknown ids and bad configuration raise
     :class:`JobError`."""
@@ -67,8 +81,7 @@ def make_env(env_id: str, overrides: dict[str, Any] | None = None, render_mode: 
 
     import envs
 
-    if env_id not in envs.ENV_IDS:
-        raise JobError(f"unknown env {env_id!r}; valid envs: {', '.join(envs.ENV_IDS)}")
+    check_env_id(env_id)
     if overrides and "render_mode" in overrides:
         raise JobError("render_mode cannot be overridden here (use --video for rgb_array frames)")
     try:
@@ -95,7 +108,7 @@ class _Worker:
             from dyngrasp.registry import OptionError, resolved_config
 
             pin_threads(job.threads)
-            env = make_env(job.env_id, job.overrides, render_mode="rgb_array" if job.video else None)
+            env = make_env(job.env_id, job.overrides, render_mode="rgb_array" if job.render else None)
             try:
                 opts = policies.POLICIES.options(job.policy, job.policy_options)
                 policy = policies.make_policy(job.policy, env, seed=job.seed, options=opts)
