@@ -21,11 +21,7 @@ $(STAMP): pyproject.toml | $(BIN)/python
 install: $(STAMP)
 
 demo: $(STAMP)
-	$(BIN)/dyngrasp bench --env ConveyorGrasp-v0 --policy expert --episodes 10 --seed 0 \
-		--out out/demo.json --video out/demo.mp4
-	$(BIN)/dyngrasp sweep --env ConveyorGrasp-v0 --policy expert --param conveyor.speed \
-		--values 0.02,0.05,0.1,0.2 --episodes 10 --seed 0 --set obs_mode=state \
-		--out out/demo_sweep.json --plot out/demo_sweep.png
+	$(BIN)/dyngrasp demo --out out/demo
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -q

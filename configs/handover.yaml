@@ -8,7 +8,7 @@ sim:
   gravity: -9.81
 robot:
   control_mode: ee_twist        # ee_twist | joint_velocity
-  max_linear_speed: 0.6         # m/s at |action| = 1
+  max_linear_speed: 0.85        # m/s at |action| = 1 (the Panda's 1.7 m/s derated by half)
   max_angular_speed: 2.0        # rad/s at |action| = 1
   joint_speed_fraction: 1.0     # of the URDF joint speed limits
   dls_damping: 0.05             # damped least squares lambda

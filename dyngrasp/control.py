@@ -178,13 +178,16 @@ def _rate_limit(desired: np.ndarray, previous: np.ndarray, vmax: float, amax: fl
 class Target:
     """The EE's goal (world): ``position`` (3,) m and ``velocity`` (3,) m/s of the selected grasp at the command
     time (its acceleration is taken as zero), an optional EE ``rotation`` (3x3, z = approach; None: no
-    orientation goal, the rotation is brought to rest) and ``yaw_rate`` (rad/s about world z, the target's
-    turning rate; 0 unless the tracker estimates it)."""
+    orientation goal, the rotation is brought to rest), ``yaw_rate`` (rad/s about world z, the target's
+    turning rate; 0 unless the tracker estimates it) and ``relative_speed`` (m/s: a cap on the EE's speed
+    relative to the target, per axis for ruckig and on the norm for p, e.g. a slow final approach; None: only
+    the limits)."""
 
     position: np.ndarray
     velocity: np.ndarray
     rotation: np.ndarray | None = None
     yaw_rate: float = 0.0
+    relative_speed: float | None = None
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "position", finite_vector(self.position, 3, "target position"))
@@ -195,6 +198,11 @@ class Target:
         if not math.isfinite(yr):
             raise ValueError(f"target yaw_rate must be finite, got {self.yaw_rate!r}")
         object.__setattr__(self, "yaw_rate", yr)
+        if self.relative_speed is not None:
+            rs = float(self.relative_speed)
+            if not (math.isfinite(rs) and rs > 0):
+                raise ValueError(f"target relative_speed must be a finite speed > 0 m/s, got {self.relative_speed!r}")
+            object.__setattr__(self, "relative_speed", rs)
 
 
 @dataclass(frozen=True)
@@ -381,11 +389,12 @@ class _Plan:
         return np.asarray(self.traj.at_time(self.traj.duration)[0], float)
 
     def plan(self, p: np.ndarray, v: np.ndarray, a: np.ndarray, goal: np.ndarray, goal_vel: np.ndarray,
-             dt: float, velocity_mode: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray,
-                                                                 np.ndarray, float]:
+             dt: float, velocity_mode: bool = False, relative_speed: float | None = None
+             ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, float]:
         """From state (p, v, a) to ``goal`` moving at ``goal_vel`` (velocity_mode: to velocity ``goal_vel``,
         position free): (p, v, a) after ``dt``, the mean and the end velocity over the step, and the duration.
-        Raises ``RuntimeError`` with ruckig's message when it fails."""
+        ``relative_speed`` caps each DoF's speed relative to the goal. Raises ``RuntimeError`` with ruckig's
+        message when it fails."""
         inp = self.inp
         inp.control_interface = ControlInterface.Velocity if velocity_mode else ControlInterface.Position
         inp.current_position = (p - goal).tolist()
@@ -394,8 +403,11 @@ class _Plan:
         inp.target_position = [0.0] * self.n
         inp.target_velocity = [0.0] * self.n
         inp.target_acceleration = [0.0] * self.n
-        inp.max_velocity = (self.vel - goal_vel).tolist()
-        inp.min_velocity = (-self.vel - goal_vel).tolist()
+        hi, lo = self.vel - goal_vel, -self.vel - goal_vel
+        if relative_speed is not None:
+            hi, lo = np.minimum(hi, relative_speed), np.maximum(lo, -relative_speed)
+        inp.max_velocity = hi.tolist()
+        inp.min_velocity = lo.tolist()
         inp.max_acceleration = self.acc.tolist()
         inp.max_jerk = self.jerk.tolist()
         self._calculate(inp)
@@ -460,7 +472,8 @@ class RuckigInterceptController:
                     clipped = True
                     goal, gv = np.where(beyond, face, goal), np.where(beyond, 0.0, gv)
             for _ in range(4):  # each pass freezes at least one more axis at the box face
-                p1, v1, a1, mean, end, T = self._lin.plan(p, v, a, goal, gv, dt)
+                p1, v1, a1, mean, end, T = self._lin.plan(p, v, a, goal, gv, dt,
+                                                          relative_speed=target.relative_speed)
                 arrival = goal + gv * T
                 out = ((arrival < self.lo) | (arrival > self.hi)) & (gv != 0.0)
                 if not out.any():
@@ -587,7 +600,10 @@ class ProportionalController:
         o, lim = self.options, self.limits
         goal, gv, clipped = _clip_to_box(target.position, target.velocity, self.lo, self.hi)
         gv_c = _saturate_norm(gv, o.target_speed_fraction * lim.velocity)
-        v = _saturate_norm(o.gain * (goal - p) + gv_c, lim.velocity)
+        rel = o.gain * (goal - p)
+        if target.relative_speed is not None:
+            rel = _saturate_norm(rel, target.relative_speed)
+        v = _saturate_norm(rel + gv_c, lim.velocity)
         err = np.zeros(3) if target.rotation is None else _rotvec(target.rotation @ R.T)
         w = _saturate_norm(o.rotation_gain * err, lim.angular_velocity)
         return Command(v, w, False, ControlStatus("p", "", 0.0, clipped, bool(np.any(gv_c != gv))))

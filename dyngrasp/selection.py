@@ -85,7 +85,7 @@ __all__ = ["KEEP", "Keep", "Selector", "SelectionInput", "Selection", "SelectorO
            "intercept_time", "predict_tracks", "ee_targets", "DEFAULT_VMAX"]
 
 #: m/s: the envs' default ``robot.max_linear_speed``, the speed cap of the default limits (no ``limits`` given)
-DEFAULT_VMAX = 0.6
+DEFAULT_VMAX = 0.85
 _DEFAULT_WMAX = 2.0  # rad/s, the envs' default robot.max_angular_speed
 _EPS = 1e-9
 

@@ -157,6 +157,7 @@ class GraspEnv(gym.Env, EzPickle):
         info = dict(ev)
         info["time"] = self._t
         info["objects"] = self.task.objects_info()
+        info["obstacles"] = self.task.obstacles_info()
         if self.cfg.obs_mode == "rgbd" and self.camera.last is not None:
             info["frame_stamp"] = self.camera.last.stamp
         return info

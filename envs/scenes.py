@@ -18,7 +18,8 @@ _COMMON = """
     reset ``info`` (``camera_K``, ``camera_T_world_cam``); ``env.unwrapped.frame(obs)``
     gives a :class:`dyngrasp.geometry.RGBDFrame` (K, pose and capture stamp of the
     observation's frame). Privileged ground truth (object names, poses, velocities,
-    extents) is only in ``info["objects"]``.
+    extents) is only in ``info["objects"]``, and the obstacles' boxes (the giver's hand,
+    the belt's side rails; ``{{"name", "lo", "hi"}}``, world, m) only in ``info["obstacles"]``.
 
     **Public scene description** (``env.unwrapped.scene_description(margin=0.0,
     max_height=0.3)``, a :class:`dyngrasp.perception.SceneDescription`): the scene's name,

@@ -31,7 +31,7 @@ def _expert(o: ExpertOptions, env: Any, seed: int | None = None) -> Policy:
 def _closed_loop(o: ClosedLoopOptions, env: Any, seed: int | None = None) -> Policy:
     from .closed_loop import ClosedLoopPolicy
 
-    return ClosedLoopPolicy(env, o)
+    return ClosedLoopPolicy(env, o, seed=seed)
 
 
 def _random(o: NoOptions, env: Any, seed: int | None = None) -> Policy:
@@ -45,7 +45,8 @@ def _idle(o: NoOptions, env: Any, seed: int | None = None) -> Policy:
 #: Every policy by name, with its options dataclass.
 POLICIES: Registry[Policy] = Registry("policy")
 POLICIES.register("expert", ExpertOptions, _expert, "privileged scripted interceptor (reads info)", privileged=True)
-POLICIES.register("closed_loop", ClosedLoopOptions, _closed_loop, "RGB-D detector + servo (observations only)")
+POLICIES.register("closed_loop", ClosedLoopOptions, _closed_loop,
+                  "perceive -> track -> select -> control; RGB-D tiers see observations only, oracle tiers read info")
 POLICIES.register("random", NoOptions, _random, "uniform random actions (seeded per episode)")
 POLICIES.register("idle", NoOptions, _idle, "zero actions")
 

@@ -1,59 +1,66 @@
-"""Perception-driven closed-loop grasping (the seed paper's Algorithm 1) for ``dyngrasp bench``.
+"""The closed loop as stages: perceive -> track -> select -> control, one pipeline for every perception tier.
 
-Uses only the observation (RGB-D images and the robot state), the camera's intrinsics, pose and stamp
-(``env.unwrapped.frame(obs)``) and the scene's public description (``env.unwrapped.scene_description(margin,
-max_height)``: the support height and workspace box, grown by the ``workspace_margin`` and ``max_height``
-options, the control period, the action's speed limits, the control and observation modes, K). No other env
-attribute is read (``tests/test_public_interface.py`` checks it), and never ``info`` (no object poses, no contacts).
+    policy = make_policy("closed_loop", env, options={"detector": "rngnet"})          # RGB-D, observations only
+    policy = make_policy("closed_loop", env, options={"detector": "oracle"})          # privileged: reads info
+    policy = make_policy("closed_loop", env, options={"loop": "algorithm1"})          # the seed paper's loop
 
-Each detection (every ``detect_every`` control steps, when the camera delivered a new frame):
+**Perception tiers** (``detector``):
 
-1. world points of the depth image; the *workspace mask* keeps the pixels inside the scene's workspace
-   box (clutter: the table square, conveyor: the belt) and drops the robot's own pixels (spheres around
-   the Panda's links placed by forward kinematics of the observed joint angles,
-   :func:`dyngrasp.panda.robot_spheres`). ``mask="foreground"`` (rngnet's default: its patch centres are
-   sampled uniformly inside the mask) also drops the pixels less than ``fg_height`` above the support
-   (table or belt top); ``"workspace"`` (the other detectors' default: they fit the support plane and
-   test collisions on the masked cloud) keeps them (:func:`dyngrasp.perception.workspace_mask`);
-2. ``detector.detect(frame, mask)``; the grasps go to the world frame (steps 1 and 2 are a
-   :class:`dyngrasp.perception.Perceiver` given the :class:`~dyngrasp.perception.SceneLayout` of
-   the scene description) and are kept when the Panda can execute them: approach within ``max_tilt_deg``
-   of straight down, width at most ``max_width``, the EE target within the arm's reach and the workspace;
-   the EE target is raised to the floor over the support where needed; sorted by score (grasps within
-   3 cm of an earlier failed grasp lose 1 per failure, so that a retry takes something else);
-3. while a grasp is tracked, the detection runs on the mask within ``track_radius`` of the grasp's
-   predicted position, and the detected grasp nearest the prediction (position, plus closing-axis angle)
-   within ``assoc_dist`` updates it. A least-squares line through the last 1.5 s of the centroids of the
-   object's visible points there (or of the associated grasp positions) gives its horizontal velocity,
-   which is fed forward (the conveyor) and predicts the grasp
-   between detections and across the frame's latency (its ``stamp``). A target is confirmed (3
-   detections over 0.4 s) before the descent.
+* RGB-D (``rngnet``, the default, ``heuristic``, ``cgn``, ``random``): :class:`dyngrasp.perception.Perceiver`
+  on the observation's images, the camera's K / pose / stamp (``env.unwrapped.frame(obs)``) and the scene's
+  public description (``env.unwrapped.scene_description(margin, max_height)``: support height, workspace box,
+  control period, the action's limits). Nothing else of the env is read (``tests/test_public_interface.py``), and
+  never ``info``. While a target is tracked the mask is cut to ``track_radius`` around its predicted position.
+* ``oracle``: :class:`dyngrasp.privileged.OraclePerceiver`, the ground-truth grasps posed at the true object
+  poses of ``info["objects"]``, collision-checked against ``info["obstacles"]``, delivered at the frame rate
+  (``privileged: true`` in results). ``noisy_oracle``: the same degraded (``noise_position``,
+  ``noise_rotation_deg``, ``miss_rate``, ``false_positive_rate``) and delayed by ``sensor_latency`` s.
 
-Control (the default ``ee_twist`` action): servo to a pre-grasp :data:`~policies.expert.PREGRASP_HEIGHT`
-back along the approach (leading a moving target), descend along the approach through a funnel while
-re-detecting until ``lock_dist`` from the grasp, close, lift :data:`~policies.expert.LIFT_HEIGHT`
-(0.16 m) and hold. Closed on nothing (opening below ``empty_width``) or dropped: open, back off and
-detect afresh. The EE orientation, the gripper twin that suits the wrist joint and the floor above the
-support come from :mod:`policies.servo`, whose math is the privileged expert's.
+**Latency** (:class:`dyngrasp.latency.LatencyModel`, ``latency``): a frame captured at ``t`` is acted on at
+``t + sensor + compute``, at control-step resolution, one detection at a time (frames arriving while it computes
+are skipped). ``auto`` charges the detector's reference time (:data:`dyngrasp.latency.REFERENCE_COMPUTE_MS`; the
+oracle tiers compute nothing: 0), ``measured`` this run's wall clock (not deterministic), a number that many
+seconds. Detections are offered every ``detect_every`` control steps.
 
-Detectors: any of :data:`dyngrasp.detection.registry.DETECTORS` except ``oracle`` (it needs the privileged
-object poses through ``set_scene``; the privileged baseline is ``expert`` with ``grasp_source=oracle``).
+**Stages** (the same for every tier): the tracker (:data:`dyngrasp.tracking.TRACKERS`, default ``kalman``) is
+updated with each released detection at its capture time; the selector (:data:`dyngrasp.selection.SELECTORS`,
+default ``best``) picks the target among the tracks predicted to now, while the hand is not committed to a grasp;
+the controller (:data:`dyngrasp.control.CONTROLLERS`, default ``ruckig``) intercepts the target's predicted EE
+pose *and velocity*.
+
+**Grasp phases** (``loop="staged"``): ``search`` (wait at :data:`HOME`), ``approach`` (intercept the pre-grasp
+:data:`~policies.options.PREGRASP_HEIGHT` back along the approach), ``descend`` once there, the track steady and
+the orientation within 0.15 rad (come down along the approach through a funnel, the farther off the line the
+higher, while still tracking; no more detections within ``lock_dist`` of the grasp), ``close``, ``lift`` 0.16 m
+and hold; an empty close, a drop, a stall or a lost target reports a failure to the selector (retries avoid it),
+backs off and searches again. ``loop="algorithm1"`` is the paper's Algorithm 1: drive toward the best grasp
+until within ``min_dis``, then move to it and close, with no pre-grasp, funnel or steadiness test (the tracker,
+selector and controller default to ``none``, ``greedy`` and ``p``; each can be switched for the ablation).
+
+Conventions: world frame (z up, the robot base at the origin), metres, seconds, radians. A grasp is in
+graspnetAPI's frame (x = approach, y = closing; fingertips at ``position + depth x``); the EE target sits
+:data:`~dyngrasp.panda.FINGERTIP_DROP` behind the fingertips (:func:`policies.servo.grasp_to_ee`).
 """
 
 from __future__ import annotations
 
-from dataclasses import asdict
+import math
+import time
 from typing import Any
 
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from dyngrasp.control import CONTROLLERS, Target
 from dyngrasp.detection.registry import DETECTORS, detector_config, make_detector
+from dyngrasp.latency import LATENCIES, MissingReferenceError
 from dyngrasp.panda import RobotState
 from dyngrasp.perception import MaskOptions, Perceiver, workspace_mask
-from dyngrasp.registry import OptionError
+from dyngrasp.registry import OptionError, resolved_config
+from dyngrasp.selection import SELECTORS, SelectionInput, predict_tracks
+from dyngrasp.tracking import TRACKERS
 
-from .options import ClosedLoopOptions
+from .options import PRIVILEGED_TIERS, ClosedLoopOptions
 from .servo import (
     DESCEND_SPEED,
     LIFT_ACCEL,
@@ -69,270 +76,407 @@ from .servo import (
     twist_action,
 )
 
-__all__ = ["ClosedLoopPolicy"]
+__all__ = ["ClosedLoopPolicy", "HOME"]
 
-# ``mask`` (ClosedLoopOptions): ``foreground`` = workspace pixels ``fg_height`` above the support; ``workspace`` =
-# the whole workspace box, support included; ``auto`` = foreground for rngnet, workspace for the others.
 HOME = np.array([0.42, 0.0, 0.42])  # m: where the arm waits while it looks (out of the camera's view of the scene)
-REACH = (0.22, 0.80)  # m: horizontal distance of an EE target from the base the arm reaches from above
-FAIL_RADIUS = 0.03  # m: grasps this close to a failed one are penalised
-VELOCITY_WINDOW = 1.5  # s of associated detections the target's velocity is fitted to
-MAX_TARGET_SPEED = 0.4  # m/s: faster estimates are capped
-CONFIRM = (3, 0.4)  # detections and seconds a target must be tracked for before the descent
 HOLD_TIME = 1.6  # s held up (success needs 1.0 s held 0.10 m up)
+STEADY_WINDOW = 0.4  # s over which the target's velocity must be steady before the descent
+LOOP_DEFAULTS = {"staged": ("kalman", "best", "ruckig"), "algorithm1": ("none", "greedy", "p")}
+_PERCEIVING = ("search", "approach", "descend")
+#: the loop's defaults for the kalman tracker (tuned on seeds 100-103, never on the reported 0-49): detections of
+#: one grasp scatter by ~1 cm from frame to frame (RNGNet), and the targets accelerate gently
+TRACKER_DEFAULTS = {"measurement_noise": 0.01, "maneuver_accel_noise": 0.5, "rotation_gain": 0.3}
+DESCEND_ROTATION = 0.25  # rad: the EE's orientation must be this close to the grasp's before the descent
 
 
 class ClosedLoopPolicy:
-    """Detector -> association/velocity -> servo -> close -> lift. ``act(obs, info)`` ignores ``info``."""
+    """Perceiver -> GraspTracker -> Selector -> Controller for the ``ee_twist`` action (module docstring)."""
 
-    def __init__(self, env, options: ClosedLoopOptions | None = None) -> None:
-        u = env.unwrapped  # only scene_description() and frame(obs) are used (tests/test_public_interface.py)
-        options = options or ClosedLoopOptions()
-        opts = asdict(options)
-        desc = u.scene_description(margin=opts["workspace_margin"], max_height=opts["max_height"])
+    def __init__(self, env: Any, options: ClosedLoopOptions | None = None, seed: int | None = None) -> None:
+        u = env.unwrapped  # RGB-D tiers use only scene_description() and frame(obs)
+        o = options or ClosedLoopOptions()
+        self.options = o
+        desc = u.scene_description(margin=o.workspace_margin, max_height=o.max_height)
         if desc.control_mode != "ee_twist":
             raise ValueError(f"the closed_loop policy drives robot.control_mode='ee_twist', got {desc.control_mode!r}")
-        if desc.obs_mode != "rgbd":
-            raise ValueError("the closed_loop policy sees through the camera: make the env with obs_mode='rgbd' "
-                             f"(got obs_mode={desc.obs_mode!r})")
-        name = opts["detector"]
-        valid = ", ".join(DETECTORS.names(privileged=False))
-        if name not in DETECTORS:
-            raise OptionError(f"unknown detector {name!r}; valid detectors: {valid}")
-        if DETECTORS.entry(name).meta.get("privileged"):
-            raise OptionError(f"detector {name!r} needs privileged object poses (set_scene); closed_loop uses "
-                              "observations only; use --policy expert --policy-arg grasp_source=oracle for "
-                              f"the privileged baseline; valid detectors: {valid}")
-        self.opts = opts
-        det_opts = dict(opts["detector_options"] or {})
-        if opts["num_centers"] is not None:
-            det_opts.setdefault("num_centers", int(opts["num_centers"]))
-        self.detector_options = DETECTORS.options(name, det_opts)
-        self.detector = make_detector(name, self.detector_options, seed=0)
-        self.detector_name = name
+        self.tier = o.detector
+        self.privileged = o.detector in PRIVILEGED_TIERS
+        if not self.privileged and desc.obs_mode != "rgbd":
+            raise ValueError(f"detector {o.detector!r} sees through the camera: make the env with obs_mode='rgbd' "
+                             f"(got obs_mode={desc.obs_mode!r}), or use detector=oracle")
+        self.env = u
+        self.desc = desc
+        self.layout = desc.layout
+        self.support_z = self.layout.support_height
+        self.dt = desc.control_dt
+        self.vmax, self.wmax = desc.max_linear_speed, desc.max_angular_speed
+        self._seed = 0 if seed is None else int(seed)
+        self._make_perception(o)
+        names = LOOP_DEFAULTS[o.loop]
+        self.tracker_name = o.tracker or names[0]
+        self.selector_name = o.selector or names[1]
+        self.controller_name = o.controller or names[2]
+        tracker_opts = dict(o.tracker_options or {})
+        if self.tracker_name == "kalman":
+            tracker_opts = {**TRACKER_DEFAULTS, **tracker_opts}
+        self.tracker_options = TRACKERS.options(self.tracker_name, tracker_opts)
+        self.tracker = TRACKERS.make(self.tracker_name, self.tracker_options)
+        lo, hi = self.layout.workspace
+        floor = self.support_z if self.support_z is not None else float(lo[2]) - 0.2
+        # where the EE may be sent: the workspace with room above it and around it for the pre-grasp and HOME
+        self.ee_box = (np.array([min(lo[0], HOME[0]) - 0.15, lo[1] - 0.15, floor]),
+                       np.array([hi[0] + 0.15, hi[1] + 0.15, max(hi[2], HOME[2]) + 0.15]))
+        self.controller_options = CONTROLLERS.options(self.controller_name, o.controller_options)
+        self.controller = CONTROLLERS.make(self.controller_name, self.controller_options, dt=self.dt, vmax=self.vmax,
+                                           wmax=self.wmax, workspace=self.ee_box)
+        sel = {"max_tilt_deg": o.oracle_max_tilt_deg if self.privileged else o.max_tilt_deg, "max_width": o.max_width,
+               **(o.selector_options or {})}
+        self.selector_options = SELECTORS.options(self.selector_name, sel)
+        self.selector = SELECTORS.make(self.selector_name, self.selector_options, limits=self.controller.limits,
+                                       workspace=self.layout.workspace)
+        self.latency = self._make_latency(o)
+        self.reset(None, {})
+
+    # ------------------------------------------------------------------ construction
+    def _make_perception(self, o: ClosedLoopOptions) -> None:
+        self.detector = self.oracle = self.perceiver = None
+        self.detector_options: Any = None
+        if self.privileged:
+            from dyngrasp.privileged import NoiseOptions, OraclePerceiver
+
+            noise = (NoiseOptions(o.noise_position, o.noise_rotation_deg, o.miss_rate, o.false_positive_rate)
+                     if o.detector == "noisy_oracle" else NoiseOptions())
+            self.oracle = OraclePerceiver(self.support_z, max_tilt_deg=o.oracle_max_tilt_deg, noise=noise,
+                                          workspace=self.layout.workspace, seed=self._seed)
+            self.extra_depth = 0.0
+            return
+        valid = ", ".join((*DETECTORS.names(privileged=False), *PRIVILEGED_TIERS))
+        if o.detector not in DETECTORS or DETECTORS.entry(o.detector).meta.get("privileged"):
+            raise OptionError(f"unknown detector {o.detector!r} for closed_loop; valid detectors: {valid}")
+        det_opts = dict(o.detector_options or {})
+        if o.num_centers is not None:
+            det_opts.setdefault("num_centers", int(o.num_centers))
+        self.detector_options = DETECTORS.options(o.detector, det_opts)
+        self.detector = make_detector(o.detector, self.detector_options, seed=0)
         # rngnet samples its patch centres uniformly inside the mask: only the objects' pixels; the other
         # detectors fit the support plane and test collisions on the masked cloud: the support stays in
-        self.mask_mode = opts["mask"] if opts["mask"] != "auto" else ("foreground" if name == "rngnet" else "workspace")
-        self.env = u
-        self.description = desc
-        self.scene = desc.scene
-        self.vmax, self.wmax = desc.max_linear_speed, desc.max_angular_speed
-        self.dt = desc.control_dt
-        self.K = np.asarray(desc.camera_K, float)
-        self.layout = desc.layout
-        self.support_z, self.box = self.layout.support_height, self.layout.workspace
-        self.mask_options = MaskOptions(mode=self.mask_mode, fg_height=opts["fg_height"],
-                                        track_radius=opts["track_radius"])
+        self.mask_mode = o.mask if o.mask != "auto" else ("foreground" if o.detector == "rngnet" else "workspace")
+        self.mask_options = MaskOptions(mode=self.mask_mode, fg_height=o.fg_height, track_radius=o.track_radius)
         self.perceiver = Perceiver(self.detector, self.layout, self.mask_options)
-        if opts["feedforward"] == "auto":  # clutter objects rest: a velocity estimate there would be noise
-            opts["feedforward"] = self.scene != "clutter"
-        self.reset(None, {})
+        self.extra_depth = o.extra_depth
+
+    def _make_latency(self, o: ClosedLoopOptions) -> Any:
+        compute: Any = o.latency
+        sensor = o.sensor_latency if o.detector == "noisy_oracle" else 0.0
+        detector = None
+        if self.privileged:
+            if compute == "auto":
+                compute = 0.0  # ground truth takes no computing
+        elif compute == "auto":
+            resolved = getattr(self.detector, "resolved", None)
+            if resolved is None:
+                raise OptionError(f"latency=auto has no reference compute time for detector {o.detector!r}; pass "
+                                  "latency=measured (this run's wall clock) or latency=SECONDS")
+            detector = {"name": o.detector, "resolved": resolved()}
+        try:
+            return LATENCIES.make("sim-time", {"sensor_s": sensor, "compute": compute}, dt=self.dt, detector=detector)
+        except MissingReferenceError as e:
+            raise OptionError(f"latency=auto: {e}") from None
 
     # ------------------------------------------------------------------ API
     def resolved(self) -> dict[str, Any]:
-        """For result files: the detector's resolved configuration and the mask mode ``auto`` chose."""
-        return {"detector": detector_config(self.detector_name, self.detector, self.detector_options),
-                "mask": self.mask_mode, "feedforward": self.opts["feedforward"]}
+        """For result files: the tier, the loop, each stage's resolved configuration and the latency used."""
+        out: dict[str, Any] = {
+            "tier": self.tier, "privileged": self.privileged, "loop": self.options.loop,
+            "tracker": resolved_config(self.tracker_name, self.tracker_options, self.tracker),
+            "selector": resolved_config(self.selector_name, self.selector_options, self.selector),
+            "controller": resolved_config(self.controller_name, self.controller_options, self.controller),
+            "latency": self.latency.resolved(), "max_linear_speed": self.vmax}
+        if self.detector is not None:
+            out["detector"] = detector_config(self.tier, self.detector, self.detector_options)
+            out["mask"] = self.mask_mode
+        return out
 
-    def reset(self, obs, info) -> None:
-        self.t = 0.0
+    def seed(self, seed: int) -> None:
+        """Seed the noisy oracle's generator for the next episode (the other tiers are deterministic)."""
+        self._seed = int(seed)
+
+    def reset(self, obs: Any, info: Any) -> None:
         self.steps = 0
+        self.t = 0.0
         self.phase = "search"
         self.timer = 0.0
-        self.track: dict | None = None  # p (EE target, world), v, M (EE rotation), stamp, misses
+        self.target: int | None = None
+        self.hold: tuple[np.ndarray, np.ndarray, np.ndarray, float] | None = None  # last (p, v, R, t) of the target
         self.twin_lock: bool | None = None
-        self.failed: list[np.ndarray] = []
-        self.last_stamp = -np.inf
-        self.pick_z = 0.0
-        self.lift_xy = np.zeros(2)
-        self.lift_v = 0.0
-        self.width_hist: list[float] = []
+        self.last_stamp = -math.inf
+        self.back = PREGRASP_HEIGHT
+        self.togo = math.inf
+        self.vel_hist: list[tuple[float, np.ndarray]] = []
         self.togo_hist: list[float] = []
+        self.width_hist: list[float] = []
         self.held_time = 0.0
-        self._togo = np.inf
-        self.blob: tuple[np.ndarray, int] | None = None
-        self.stats: dict[str, int] = {}
-        self.last_detection: Any = None
-        self.detections = 0
+        self.last_v = np.zeros(3)
+        self.target_track: Any = None
+        self.counts: dict[str, int] = {}
+        self.stage_ms: dict[str, list[float]] = {k: [] for k in ("detect", "track", "select", "control", "cycle")}
+        self.switches = 0
+        self.first_confirmed: float | None = None
+        self.last_candidates = np.zeros((0, 3))
+        self.tracker.reset()
+        self.selector.reset()
+        self.controller.reset()
+        self.latency.reset()
+        if self.oracle is not None:
+            self.oracle.reset(self._seed)
+        if self.detector is not None and hasattr(self.detector, "reset"):
+            try:
+                self.detector.reset(0)
+            except TypeError:
+                self.detector.reset()
 
     def act(self, obs: dict, info: dict | None = None) -> np.ndarray:
+        t_cycle = time.perf_counter()
         robot = RobotState.from_obs(obs["robot"])
-        ee, R_ee, width = robot.ee_position, Rotation.from_quat(robot.ee_quaternion), robot.width
         self.q7 = robot.wrist
         self.t = self.steps * self.dt
         self.steps += 1
         self.timer += self.dt
-        if self.phase in ("search", "approach", "descend") and (self.steps - 1) % self.opts["detect_every"] == 0:
-            self._perceive(obs, robot)
-        handler = getattr(self, f"_{self.phase}")
-        return handler(ee, R_ee, width)
+        if self.phase in _PERCEIVING:
+            self._perceive(obs, info, robot)
+        if self.phase in ("search", "approach"):
+            t0 = time.perf_counter()
+            self._select(robot, info)
+            self.stage_ms["select"].append(1000.0 * (time.perf_counter() - t0))
+        t0 = time.perf_counter()
+        ee, R_ee, width = robot.ee_position, Rotation.from_quat(robot.ee_quaternion), robot.width
+        action = getattr(self, f"_{self.phase}")(ee, R_ee, width)
+        self.stage_ms["control"].append(1000.0 * (time.perf_counter() - t0))
+        self.stage_ms["cycle"].append(1000.0 * (time.perf_counter() - t_cycle))
+        return action
 
-    # ------------------------------------------------------------------ perception
-    def workspace_mask(self, frame, q: np.ndarray, width: float, centre: np.ndarray | None = None) -> np.ndarray:
-        """The mask :meth:`_perceive` detects in (:func:`dyngrasp.perception.workspace_mask` with this policy's
-        layout and mask options); sets :attr:`blob`."""
-        mask, self.blob = workspace_mask(frame, self.layout, q, width, self.mask_options, centre,
-                                         pixel_rays=self.perceiver.pixel_rays(frame))
-        return mask
+    def target_estimate(self) -> dict[str, Any] | None:
+        """The target track's grasp point (world, m) and velocity (m/s) predicted to the time of the last
+        observation, or None without a target (for evaluation: ``dyngrasp.app.track_eval``)."""
+        if self.target is None or self.hold is None:
+            return None
+        p, v, _, _ = self.hold
+        return {"track_id": int(self.target), "t": self.t, "position": p.copy(), "velocity": v.copy(),
+                "confirmed": True}
 
-    def _perceive(self, obs: dict, robot: RobotState) -> None:
-        frame = self.env.frame(obs)
-        if frame.stamp <= self.last_stamp:  # the camera has not delivered a new frame
+    def diagnostics(self) -> dict[str, Any]:
+        """JSON-able per-episode extras: per-cycle wall-clock ms of each stage, target switches, the time of the
+        first confirmed track, event counts and the latency model's counters."""
+        return {"stage_ms": {k: list(v) for k, v in self.stage_ms.items()}, "target_switches": self.switches,
+                "first_confirmed_s": self.first_confirmed, "counts": {**self.counts, **self.latency.stats()}}
+
+    def overlay(self) -> dict[str, Any]:
+        """What to draw on the camera view (world, m): the latest released candidates, the target's grasp point
+        and its predicted path over the next second, and the phase."""
+        path = np.zeros((0, 3))
+        tgt = None
+        if self.hold is not None and self.target is not None:
+            p, v, _, t = self.hold
+            tgt = p.copy()
+            path = np.array([self._predict_point(s) for s in self.t + np.linspace(0.0, 1.0, 11)])
+        return {"candidates": self.last_candidates.copy(), "target": tgt, "path": path, "phase": self.phase}
+
+    # ------------------------------------------------------------------ perception and tracking
+    def workspace_mask(self, frame: Any, q: np.ndarray, width: float, centre: np.ndarray | None = None) -> np.ndarray:
+        """The mask an RGB-D tier detects in (:func:`dyngrasp.perception.workspace_mask` with this policy's layout
+        and mask options): (H, W) bool."""
+        if self.perceiver is None:
+            raise ValueError(f"detector={self.tier!r} reads ground truth; it has no workspace mask")
+        return workspace_mask(frame, self.layout, q, width, self.mask_options, centre,
+                              pixel_rays=self.perceiver.pixel_rays(frame))[0]
+
+    def _perceive(self, obs: dict, info: dict | None, robot: RobotState) -> None:
+        # locked near the grasp: the fingers are about to reach it, the detections would see the hand
+        locked = self.phase == "descend" and self.togo < self.options.lock_dist
+        if not locked and (self.steps - 1) % self.options.detect_every == 0:
+            if self.privileged:
+                if info is None or "objects" not in info:
+                    raise ValueError(f"detector={self.tier!r} reads ground truth from info['objects']: pass the "
+                                     "env's info to act(obs, info)")
+                stamp = float(info.get("time", self.t))
+            else:
+                frame = self.env.frame(obs)
+                stamp = float(frame.stamp)
+            if stamp > self.last_stamp and self.latency.submit(stamp, self.t):
+                self.last_stamp = stamp
+                t0 = time.perf_counter()
+                if self.privileged:
+                    res = self.oracle.perceive(info["objects"], info.get("obstacles", []), stamp)
+                else:
+                    centre = self._predict_point(stamp) if self.target is not None and self.hold is not None \
+                        else None
+                    res = self.perceiver.perceive(frame, robot, centre, min_pixels=30)
+                wall = time.perf_counter() - t0
+                self.stage_ms["detect"].append(1000.0 * wall)
+                self.latency.complete(res, wall)
+            elif stamp > self.last_stamp:
+                self.last_stamp = stamp
+        for r in self.latency.ready(self.t):
+            t0 = time.perf_counter()
+            cands = sorted(r.result.candidates, key=lambda c: -c.score)[: self.options.max_candidates]
+            self.tracker.update(cands, r.stamp)
+            self.stage_ms["track"].append(1000.0 * (time.perf_counter() - t0))
+            self.last_candidates = np.array([c.position for c in cands]).reshape(-1, 3)
+            if self.first_confirmed is None and self.tracker.tracks():
+                self.first_confirmed = self.t
+        self._refresh_target()
+
+    def _refresh_target(self) -> None:
+        """Predict the target to now (``hold``); a target the tracker dropped keeps its last prediction."""
+        if self.target is None:
+            self.hold = None
             return
-        self.last_stamp = frame.stamp
-        tracking = self.track is not None and self.phase in ("approach", "descend")
-        if tracking and self.phase == "descend" and self._togo < self.opts["lock_dist"]:
-            return  # locked: the fingers are about to reach the grasp
-        centre = self._predict(frame.stamp)[0] if tracking else None
-        seen = self.perceiver.perceive(frame, robot, centre, min_pixels=30)
-        self.blob = seen.blob
-        self.detections += 1
-        p, M, s = self._executable(seen.grasps)
-        self.last_detection = (p, M, s)
-        if tracking:
-            self._associate(p, M, frame.stamp)
-        elif len(p):
-            self._count("targets")
-            self.track = {"p": p[0], "v": np.zeros(3), "M": M[0], "stamp": frame.stamp, "misses": 0, "score": s[0],
-                          "hist": [(frame.stamp, p[0], None)], "seen": 1}
+        try:
+            p, v, R = self.tracker.predict(self.target, self.t)
+            p, v, R = np.asarray(p, float), np.asarray(v, float), np.asarray(R, float)
+            self.hold = (p, v, R, self.t)
+            self.target_track = next((tr for tr in self.tracker.tracks(confirmed_only=False)
+                                      if tr.id == self.target), self.target_track)
+        except KeyError:
+            if self.hold is not None:
+                p, v, R, t = self.hold
+                self.hold = (p + v * (self.t - t), v, R, self.t)
+            if self.phase in ("search", "approach"):
+                self._count("target_lost")
+                self.target = None
+                self.hold = None
 
-    def _executable(self, g) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """EE targets (N, 3), EE rotations (N, 3, 3) and ranking scores (N,) of the grasps the Panda can
-        execute, best first."""
-        if g is None or len(g) == 0:
-            return np.zeros((0, 3)), np.zeros((0, 3, 3)), np.zeros(0)
-        o = self.opts
-        p, M = grasp_to_ee(g.translations, g.rotations, g.depths, o["extra_depth"])
-        a = M[:, :, 2]
-        ok = (-a[:, 2] >= np.cos(np.deg2rad(o["max_tilt_deg"]))) & (g.widths <= o["max_width"])
-        r = np.linalg.norm(p[:, :2], axis=1)
-        ok &= (r >= REACH[0]) & (r <= REACH[1]) & (p[:, 2] < 0.6)
-        lo, hi = self.box
-        ok &= (p[:, :2] >= lo[:2] - 0.02).all(1) & (p[:, :2] <= hi[:2] + 0.02).all(1)
-        p, M, s = p[ok], M[ok], g.scores[ok].astype(float)
-        if self.support_z is not None and len(p):  # never below the floor over the support
-            floor = np.array([max(self.support_z + TIP_CLEARANCE + 0.006, corner_floor(m, self.support_z))
-                              for m in M])
-            p[:, 2] = np.maximum(p[:, 2], floor)
-        for f in self.failed:
-            s = s - 1.0 * (np.linalg.norm(p - f, axis=1) < FAIL_RADIUS)
-        order = np.argsort(-s, kind="stable")
-        return p[order], M[order], s[order]
+    def _predict_point(self, t: float) -> np.ndarray:
+        p, v, _, t0 = self.hold
+        return p + v * (t - t0)
 
-    def _predict(self, t: float) -> tuple[np.ndarray, np.ndarray]:
-        tr = self.track
-        v = tr["v"] if self.opts["feedforward"] else np.zeros(3)
-        return tr["p"] + v * (t - tr["stamp"]), v
+    def _select(self, robot: RobotState, info: dict | None) -> None:
+        obstacles = []
+        if self.privileged and info is not None:
+            obstacles = [(np.asarray(b["lo"], float), np.asarray(b["hi"], float)) for b in info.get("obstacles", [])]
+        tracks = predict_tracks(self.tracker, self.t)
+        cur = self.target if any(tr.id == self.target for tr in tracks) else None
+        inp = SelectionInput(tracks, robot, cur, self.t, obstacles=obstacles, support_height=self.support_z,
+                             ee_velocity=self.last_v)
+        new = self.selector.select(inp).target(cur)
+        if new != self.target:
+            if self.target is not None and new is not None:
+                self.switches += 1
+            self.target = new
+            self.twin_lock = None
+            self.vel_hist = []
+            if new is not None:
+                self.target_track = next(tr for tr in tracks if tr.id == new)
+                self._count("targets")
+        self._refresh_target()
 
-    def _associate(self, p: np.ndarray, M: np.ndarray, stamp: float) -> None:
-        tr = self.track
-        pred, _ = self._predict(stamp)
-        if len(p):
-            d = np.linalg.norm(p - pred, axis=1)
-            cos = np.abs(np.einsum("nj,j->n", M[:, :, 1], tr["M"][:, 1]))  # closing axes, either twin
-            k = int(np.argmin(d + 0.02 * (1.0 - cos)))
-            if d[k] < self.opts["assoc_dist"]:
-                hist = tr["hist"]
-                hist.append((stamp, p[k], self.blob))
-                while hist[0][0] < stamp - VELOCITY_WINDOW:
-                    hist.pop(0)
-                if self.opts["feedforward"]:
-                    tr["v"] = self._velocity(hist, tr["v"])
-                tr["p"] = pred + 0.6 * (p[k] - pred)
-                if self.phase == "approach" or np.abs(M[k][:, 2] @ tr["M"][:, 2]) > np.cos(np.deg2rad(20.0)):
-                    tr["M"] = M[k]
-                tr["stamp"], tr["misses"] = stamp, 0
-                tr["seen"] += 1
-                return
-        tr["p"], tr["stamp"] = pred, stamp
-        tr["misses"] += 1
-        self._count("missed_associations")
+    # ------------------------------------------------------------------ target geometry
+    def _ee_goal(self, R_ee: Rotation, lock: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The target's EE position (floored above the support), velocity and EE rotation (the twin that suits
+        the wrist; fixed from the descent on)."""
+        p, v, R, _ = self.hold
+        depth = float(getattr(self.target_track, "depth", 0.0))
+        g, M = grasp_to_ee(p, R, np.array([depth]), self.extra_depth)
+        g, M = g[0], M[0]
+        if self.twin_lock is None:
+            flip = choose_twin(M, R_ee, self.q7)
+            if lock:
+                self.twin_lock = flip
+        else:
+            flip = self.twin_lock
+        M = twin(M) if flip else M
+        if self.support_z is not None:
+            g[2] = max(g[2], self.support_z + TIP_CLEARANCE + 0.006, corner_floor(M, self.support_z))
+        return g, v, M
 
-    @staticmethod
-    def _velocity(hist: list, v_old: np.ndarray) -> np.ndarray:
-        """Horizontal velocity of the target: a least-squares line through the centroids of its visible
-        points over the window (only frames that see at least 60 % of the most points seen, so that the
-        arm's occlusion does not move the centroid), else through the associated grasp positions."""
-        rows = [(t, b[0]) for t, _, b in hist if b is not None]
-        if rows:
-            nmax = max(b[1] for _, _, b in hist if b is not None)
-            rows = [(t, b[0]) for t, _, b in hist if b is not None and b[1] >= 0.6 * nmax]
-        if len(rows) < 3:
-            rows = [(t, p) for t, p, _ in hist]
-        ts = np.array([r[0] for r in rows])
-        if len(rows) < 3 or ts[-1] - ts[0] < 0.3:
-            return v_old
-        ps = np.array([r[1] for r in rows])
-        tc = ts - ts.mean()
-        v = (tc[:, None] * (ps - ps.mean(0))).sum(0) / (tc ** 2).sum()
-        v[2] = 0.0
-        n = np.linalg.norm(v)
-        if n * (ts[-1] - ts[0]) < 0.01:  # moved less than 1 cm over the window: at rest
-            return np.zeros(3)
-        return v * (MAX_TARGET_SPEED / n) if n > MAX_TARGET_SPEED else v
+    def _steady(self, v: np.ndarray) -> bool:
+        """Whether the target's velocity estimate has been steady over the last :data:`STEADY_WINDOW` s."""
+        self.vel_hist.append((self.t, v.copy()))
+        self.vel_hist = [(t, x) for t, x in self.vel_hist if t >= self.t - STEADY_WINDOW - 1e-9]
+        if self.vel_hist[-1][0] - self.vel_hist[0][0] < STEADY_WINDOW - self.dt - 1e-9:
+            return False
+        spread = max(np.linalg.norm(x - v) for _, x in self.vel_hist)
+        return spread < 0.03 + 0.1 * float(np.linalg.norm(v))
 
-    # ------------------------------------------------------------------ control
-    def _target_M(self, R_ee: Rotation) -> np.ndarray:
-        M = self.track["M"]
-        flip = self.twin_lock if self.twin_lock is not None else choose_twin(M, R_ee, self.q7)
-        return twin(M) if flip else M
+    def _drive(self, ee: np.ndarray, R_ee: Rotation, pos: np.ndarray, vel: np.ndarray, M: np.ndarray | None,
+               relative_speed: float | None = None) -> np.ndarray:
+        cmd = self.controller.step(ee, R_ee.as_matrix(), Target(pos, vel, M, relative_speed=relative_speed))
+        self.last_v = cmd.linear.copy()
+        return cmd.to_action(self.vmax, self.wmax)
 
+    def _scripted(self, v: np.ndarray, rot_err: np.ndarray, close: bool) -> np.ndarray:
+        """A scripted twist (close, lift, retreat); the controller restarts from it afterwards."""
+        a = twist_action(v, rot_err, self.vmax, self.wmax, close=close)
+        self.last_v = a[:3].astype(float) * self.vmax
+        return a
+
+    # ------------------------------------------------------------------ phases
     def _search(self, ee, R_ee, width) -> np.ndarray:
-        if self.track is not None:
-            self.phase, self.timer, self.twin_lock = "approach", 0.0, None
+        if self.target is not None and self.hold is not None:
+            self.phase, self.timer = "approach", 0.0
             return self._approach(ee, R_ee, width)
-        return twist_action(4.0 * (HOME - ee), rotation_error(R_ee, None), self.vmax, self.wmax, close=False)
+        return self._drive(ee, R_ee, HOME, np.zeros(3), None)
 
     def _approach(self, ee, R_ee, width) -> np.ndarray:
-        tr = self.track
-        if tr["misses"] > 6 or self.timer > 6.0:  # lost it, or the arm cannot get there: detect afresh
-            self._count("lost" if tr["misses"] > 6 else "approach_timeout")
-            self.failed.append(tr["p"].copy())
+        if self.target is None or self.hold is None:
+            self.phase, self.timer = "search", 0.0
+            return self._search(ee, R_ee, width)
+        if self.timer > 6.0:  # the arm cannot get there
+            self._count("approach_timeout")
             return self._give_up(ee, R_ee)
-        g, v = self._predict(self.t)
-        M = self._target_M(R_ee)
+        g, v, M = self._ee_goal(R_ee)
+        if self.options.loop == "algorithm1":
+            if np.linalg.norm(g - ee) < self.options.min_dis:
+                self.phase, self.timer = "final", 0.0
+                self._ee_goal(R_ee, lock=True)
+                return self._final(ee, R_ee, width)
+            return self._drive(ee, R_ee, g, v, M)
         a = M[:, 2]
-        lead = min(1.5, np.linalg.norm(g[:2] - ee[:2]) / (0.6 * self.vmax) + 0.3)
-        tgt = g + v * lead - PREGRASP_HEIGHT * a
-        err = rotation_error(R_ee, M)
-        near = np.linalg.norm(tgt[:2] - ee[:2]) < 0.02 and abs(tgt[2] - ee[2]) < 0.04
-        confirmed = tr["seen"] >= CONFIRM[0] and tr["stamp"] - tr["hist"][0][0] >= CONFIRM[1] - 1e-6
-        if near and np.linalg.norm(err) < 0.15 and (confirmed or not self.opts["feedforward"]):
+        pre = g - PREGRASP_HEIGHT * a
+        pre[2] = max(pre[2], g[2] + 0.5 * PREGRASP_HEIGHT)
+        steady = self._steady(v)
+        near = np.linalg.norm(pre[:2] - ee[:2]) < 0.02 and abs(pre[2] - ee[2]) < 0.04
+        if near and steady and np.linalg.norm(rotation_error(R_ee, M)) < DESCEND_ROTATION:
             self.phase, self.timer = "descend", 0.0
-            self.twin_lock = choose_twin(tr["M"], R_ee, self.q7)
+            self._ee_goal(R_ee, lock=True)
+            self.back = float(np.clip(-np.dot(ee - g, a), 0.0, PREGRASP_HEIGHT))
             self.togo_hist = []
-        return twist_action(5.0 * (tgt - ee) + v, err, self.vmax, self.wmax, close=False)
+            return self._descend(ee, R_ee, width)
+        return self._drive(ee, R_ee, pre, v, M)
 
     def _descend(self, ee, R_ee, width) -> np.ndarray:
-        g, v = self._predict(self.t)
-        M = self._target_M(R_ee)
+        g, v, M = self._ee_goal(R_ee)
         a = M[:, 2]
-        if self.support_z is not None:
-            g[2] = max(g[2], corner_floor(M, self.support_z))
-        tgt = g + v * 0.1
         d = ee - g
-        lat = d - np.dot(d, a) * a
-        lat_err = float(np.linalg.norm(lat))
+        lat_err = float(np.linalg.norm(d - np.dot(d, a) * a))
         togo = -float(np.dot(d, a))
-        self._togo = togo
-        back_goal = float(np.clip(6.0 * (lat_err - 0.006), 0.0, PREGRASP_HEIGHT))
-        back = -float(np.dot(ee - tgt, a)) - back_goal
+        self.togo = togo
         self.togo_hist.append(togo)
         n_s = int(round(1.0 / self.dt))
         if len(self.togo_hist) > n_s and togo > 0.015 and self.togo_hist[-n_s - 1] - togo < 0.005:
             self._count("stalled")  # something blocks the fingers: open hand, no attempt
-            self.failed.append(g.copy())
             return self._give_up(ee, R_ee)
-        va = float(np.clip(3.0 * back, 0.03, DESCEND_SPEED)) if back > 0.002 else 5.0 * back
-        v_cmd = 6.0 * (tgt - ee) + v
-        v_cmd = v_cmd - np.dot(v_cmd, a) * a + (va + float(np.dot(v, a))) * a
-        if (lat_err < 0.006 and abs(togo) < 0.003) or self.timer > 4.0:
-            self.phase, self.timer = "close", 0.0
-            self.close_M = M
-            self.close_v = v * np.array([1.0, 1.0, 0.0])
-            self.close_origin = ee + togo * a
-            self.width_hist = [width]
-        return twist_action(v_cmd, rotation_error(R_ee, M), self.vmax, self.wmax, close=False)
+        # the funnel: the farther off the approach line, the farther back along it; the intercept comes down at
+        # most DESCEND_SPEED relative to the grasp, slowing to a stop on it (ruckig) or in proportion (p)
+        self.back = float(np.clip(6.0 * (lat_err - 0.006), 0.0, PREGRASP_HEIGHT))
+        if (lat_err < 0.006 and abs(togo) < 0.004) or self.timer > 4.0:
+            return self._start_close(ee, R_ee, width, M, v, togo * a)
+        return self._drive(ee, R_ee, g - self.back * a, v, M, relative_speed=DESCEND_SPEED)
+
+    def _final(self, ee, R_ee, width) -> np.ndarray:
+        """Algorithm 1's grasping phase: move to the grasp (the tracker's prediction, without new detections)."""
+        g, v, M = self._ee_goal(R_ee)
+        if np.linalg.norm(g - ee) < 0.004 or self.timer > 2.0:
+            return self._start_close(ee, R_ee, width, M, v, g - ee)
+        return self._drive(ee, R_ee, g, v, M)
+
+    def _start_close(self, ee, R_ee, width, M, v, offset) -> np.ndarray:
+        self.phase, self.timer = "close", 0.0
+        self.close_M = M
+        self.close_v = v * np.array([1.0, 1.0, 0.0])
+        self.close_origin = ee + offset
+        self.width_hist = [width]
+        return self._close(ee, R_ee, width)
 
     def _close(self, ee, R_ee, width) -> np.ndarray:
         self.width_hist.append(width)
@@ -340,38 +484,54 @@ class ClosedLoopPolicy:
         v = 5.0 * (self.close_origin - ee) + self.close_v
         settled = len(self.width_hist) > 6 and abs(self.width_hist[-1] - self.width_hist[-6]) < 0.0005
         if settled or self.timer > 1.2:
-            if width < self.opts["empty_width"]:
+            if width < self.options.empty_width:
                 self._count("closed_empty")
-                self.failed.append(self.track["p"].copy() if self.track else ee.copy())
                 return self._give_up(ee, R_ee)
             self.phase, self.timer = "lift", 0.0
             self.pick_z, self.lift_xy, self.lift_v = float(ee[2]), ee[:2].copy(), 0.0
             self._count("lifts")
-        return twist_action(v, rotation_error(R_ee, self.close_M), self.vmax, self.wmax, close=True)
+        return self._scripted(v, rotation_error(R_ee, self.close_M), close=True)
 
     def _lift(self, ee, R_ee, width) -> np.ndarray:
-        if width < self.opts["empty_width"]:  # nothing between the fingers any more
+        if width < self.options.empty_width:  # nothing between the fingers any more
             if self.held_time > 0.9:
                 self._count("held")  # held up there long enough: taken (clutter removes the object)
-            else:
-                self._count("dropped")
-                self.failed.append(np.array([*self.lift_xy, self.pick_z]))
-            return self._give_up(ee, R_ee)
+                self.target = self.hold = None
+                return self._retreat_start(ee, R_ee)
+            self._count("dropped")
+            return self._give_up(ee, R_ee, where=np.array([*self.lift_xy, self.pick_z]))
         top = self.pick_z + LIFT_HEIGHT
         self.lift_v = min(LIFT_SPEED, self.lift_v + LIFT_ACCEL * self.dt)
+        carry = self.close_v * max(0.0, 1.0 - self.timer / 0.3)  # fade the carrier's motion out
+        self.lift_xy = self.lift_xy + carry[:2] * self.dt
         vz = float(np.clip(4.0 * (top - ee[2]), -LIFT_SPEED, self.lift_v))
-        v = np.array([3.0 * (self.lift_xy[0] - ee[0]), 3.0 * (self.lift_xy[1] - ee[1]), vz])
-        if ee[2] > self.pick_z + LIFT_HEIGHT - 0.05:  # the object is 0.11 m up: the success rule's clock runs
+        v = np.array([3.0 * (self.lift_xy[0] - ee[0]) + carry[0], 3.0 * (self.lift_xy[1] - ee[1]) + carry[1], vz])
+        if ee[2] > top - 0.05:  # the object is 0.11 m up: the success rule's clock runs
             self.held_time += self.dt
         if self.held_time > HOLD_TIME:  # held, yet the scene did not take it: let it go and go on
             self._count("held_timeout")
             return self._give_up(ee, R_ee)
-        return twist_action(v, rotation_error(R_ee, self.close_M), self.vmax, self.wmax, close=True)
+        return self._scripted(v, rotation_error(R_ee, self.close_M), close=True)
 
-    def _give_up(self, ee, R_ee) -> np.ndarray:
-        """Open, back off upward, then detect afresh."""
-        self.failed = self.failed[-6:]
-        self.track, self.twin_lock, self._togo = None, None, np.inf
+    def _give_up(self, ee, R_ee, where: np.ndarray | None = None) -> np.ndarray:
+        """Report the failed grasp to the selector (retries avoid it), open, back off, search afresh."""
+        if self.hold is not None:
+            p, v, _, _ = self.hold
+            self.selector.report_failure(p if where is None else where, self.t, v)
+            if self.oracle is not None:
+                name = getattr(self.target_track, "object_id", -1)
+                self.oracle.report_failure(self._oracle_name(name), p)
+        self.target = self.hold = None
+        return self._retreat_start(ee, R_ee)
+
+    def _oracle_name(self, object_id: int) -> str | None:
+        for name, i in self.oracle._ids.items():
+            if i == object_id:
+                return name
+        return None
+
+    def _retreat_start(self, ee, R_ee) -> np.ndarray:
+        self.twin_lock, self.togo = None, math.inf
         self.phase, self.timer, self.held_time = "retreat", 0.0, 0.0
         return self._retreat(ee, R_ee, 0.0)
 
@@ -379,9 +539,13 @@ class ClosedLoopPolicy:
         up = np.array([ee[0], ee[1], max(HOME[2], ee[2])])
         if self.timer > 0.5 and (ee[2] > HOME[2] - 0.08 or self.timer > 2.0):
             self.phase, self.timer = "search", 0.0
+            self.target = self.hold = None
+            lim = self.controller.limits.axis_velocity
+            self.controller.reset(velocity=np.clip(self.last_v, -lim, lim))
         v = 4.0 * (up - ee)
         v[2] = max(v[2], 0.15) if ee[2] < HOME[2] - 0.08 else v[2]
-        return twist_action(v, rotation_error(R_ee, None), self.vmax, self.wmax, close=False)
+        return self._scripted(v, rotation_error(R_ee, None), close=False)
 
     def _count(self, key: str) -> None:
-        self.stats[key] = self.stats.get(key, 0) + 1
+        self.counts[key] = self.counts.get(key, 0) + 1
+

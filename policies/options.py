@@ -12,7 +12,7 @@ from typing import Any, Literal
 
 from dyngrasp.panda import MAX_OPENING
 
-__all__ = ["ExpertOptions", "ClosedLoopOptions", "PREGRASP_HEIGHT"]
+__all__ = ["ExpertOptions", "ClosedLoopOptions", "PREGRASP_HEIGHT", "PRIVILEGED_TIERS"]
 
 PREGRASP_HEIGHT = 0.10  # m: the pre-grasp lies this far back along the approach from the grasp
 
@@ -27,25 +27,68 @@ class ExpertOptions:
     max_tilt_deg: float = field(default=20.0, metadata={"range": (0.0, 60.0), "help": "deg"})
 
 
+#: the closed loop's perception tiers that read ground truth from ``info`` (the others see only the observation)
+PRIVILEGED_TIERS = ("oracle", "noisy_oracle")
+
+
+def _f(default: Any, lo: float, hi: float, help: str) -> Any:
+    return field(default=default, metadata={"range": (lo, hi), "help": help})
+
+
 @dataclass(frozen=True)
 class ClosedLoopOptions:
     """:class:`~policies.closed_loop.ClosedLoopPolicy` (its module docstring says what each option does).
-    detector: a non-privileged name of :data:`dyngrasp.detection.registry.DETECTORS`; detector_options: its
-    options; num_centers: rngnet's patches per frame (a short form of ``detector_options``)."""
+
+    detector: the perception tier: ``oracle`` / ``noisy_oracle`` (privileged: ground truth from ``info``) or a
+    non-privileged name of :data:`dyngrasp.detection.registry.DETECTORS` (``rngnet``, ``heuristic``, ``cgn``,
+    ``random``); detector_options: its options; num_centers: rngnet's patches per frame. loop: ``staged``
+    (tracker, selector, controller, pre-grasp and descent) or ``algorithm1`` (the seed paper's loop). tracker /
+    selector / controller: registry names (None: the loop's default: kalman / best / ruckig for staged, none /
+    greedy / p for algorithm1), with their options dicts. latency: ``auto``, ``measured`` or seconds of compute
+    per detection (:mod:`dyngrasp.latency`). The ``noise_*``, ``miss_rate``, ``false_positive_rate`` and
+    ``sensor_latency`` options are the noisy oracle's (:class:`dyngrasp.privileged.NoiseOptions`)."""
 
     detector: str = "rngnet"
-    detect_every: int = field(default=4, metadata={"range": (1, 100), "help": "control steps between detections"})
+    loop: Literal["staged", "algorithm1"] = "staged"
+    tracker: str | None = None
+    tracker_options: dict[str, Any] | None = None
+    selector: str | None = None
+    selector_options: dict[str, Any] | None = None
+    controller: str | None = None
+    controller_options: dict[str, Any] | None = None
+    latency: str | float = field(default="auto", metadata={"help": "auto | measured | seconds per detection"})
+    detect_every: int = field(default=2, metadata={"range": (1, 100), "help": "control steps between detections"})
     num_centers: int | None = field(default=None, metadata={"range": (1, 4096)})
     detector_options: dict[str, Any] | None = None
+    max_candidates: int = field(default=8, metadata={"range": (1, 1000), "help": "best-scored candidates per "
+                                                      "detection passed to the tracker"})
     mask: Literal["auto", "foreground", "workspace"] = "auto"
-    max_tilt_deg: float = field(default=35.0, metadata={"range": (0.0, 60.0), "help": "deg"})
-    max_width: float = field(default=MAX_OPENING, metadata={"range": (0.01, MAX_OPENING), "help": "m"})
-    fg_height: float = field(default=0.008, metadata={"range": (0.0, 0.05), "help": "m"})
-    workspace_margin: float = field(default=0.03, metadata={"range": (0.0, 0.2), "help": "m"})
-    max_height: float = field(default=0.3, metadata={"range": (0.05, 0.6), "help": "m"})
-    track_radius: float = field(default=0.08, metadata={"range": (0.03, 0.3), "help": "m"})
-    assoc_dist: float = field(default=0.04, metadata={"range": (0.005, 0.2), "help": "m"})
-    lock_dist: float = field(default=0.04, metadata={"range": (0.0, PREGRASP_HEIGHT), "help": "m"})
-    extra_depth: float = field(default=0.01, metadata={"range": (0.0, 0.04), "help": "m"})
-    feedforward: bool | Literal["auto"] = "auto"
-    empty_width: float = field(default=0.004, metadata={"range": (0.0, 0.02), "help": "m"})
+    max_tilt_deg: float = _f(35.0, 0.0, 60.0, "deg: steepest approach tilt from straight down")
+    oracle_max_tilt_deg: float = _f(20.0, 0.0, 60.0, "deg: the same for the oracle tiers' ground-truth grasps")
+    max_width: float = _f(MAX_OPENING, 0.01, MAX_OPENING, "m")
+    fg_height: float = _f(0.008, 0.0, 0.05, "m")
+    workspace_margin: float = _f(0.03, 0.0, 0.2, "m")
+    max_height: float = _f(0.3, 0.05, 0.6, "m")
+    track_radius: float = _f(0.08, 0.03, 0.3, "m: the mask around the target while it is tracked (rgbd tiers)")
+    lock_dist: float = _f(PREGRASP_HEIGHT, 0.0, PREGRASP_HEIGHT, "m: no more detections this close to the grasp "
+                          "(the default: none during the descent, which follows the prediction)")
+    extra_depth: float = _f(0.01, 0.0, 0.04, "m: rgbd tiers' grasps go this much deeper along the approach")
+    empty_width: float = _f(0.004, 0.0, 0.02, "m: a closed hand narrower than this holds nothing")
+    min_dis: float = _f(0.05, 0.005, 0.5, "m: algorithm1's distance at which it stops tracking and grasps")
+    noise_position: float = _f(0.005, 0.0, 1.0, "m, per axis (noisy_oracle)")
+    noise_rotation_deg: float = _f(5.0, 0.0, 180.0, "deg (noisy_oracle)")
+    miss_rate: float = _f(0.1, 0.0, 1.0, "each candidate dropped per frame (noisy_oracle)")
+    false_positive_rate: float = _f(0.2, 0.0, 100.0, "spurious candidates per frame, mean (noisy_oracle)")
+    sensor_latency: float = _f(0.03, 0.0, 10.0, "s from capture to the detector (noisy_oracle)")
+
+    def __post_init__(self) -> None:
+        lat = self.latency
+        if isinstance(lat, str):
+            if lat not in ("auto", "measured"):
+                try:
+                    lat = float(lat)
+                except ValueError:
+                    raise ValueError(f"latency must be auto, measured or seconds >= 0, got {self.latency!r}") from None
+                object.__setattr__(self, "latency", lat)
+        if not isinstance(lat, str) and not (lat >= 0 and lat < float("inf")):
+            raise ValueError(f"latency must be auto, measured or a finite number of seconds >= 0, got {lat!r}")

@@ -37,7 +37,14 @@ def test_registered():
 
 @pytest.mark.parametrize("options, match", [
     ({"detector": "bogus"}, "unknown detector 'bogus'.*heuristic"),
-    ({"detector": "oracle"}, "privileged"),
+    ({"detector": "noisy_oracle", "noise_position": -0.01}, "noise_position of policy 'closed_loop' must be in"),
+    ({"loop": "algorithm2"}, "loop of policy 'closed_loop' must be one of"),
+    ({"tracker": "particle"}, "unknown tracker 'particle'.*kalman"),
+    ({"selector": "random"}, "unknown selector 'random'.*best"),
+    ({"controller": "mpc"}, "unknown controller 'mpc'.*ruckig"),
+    ({"tracker_options": {"measurement_noise": -1.0}}, "measurement_noise"),
+    ({"latency": "soon"}, "latency must be auto, measured or seconds"),
+    ({"latency": -0.1}, "latency must be auto, measured"),
     ({"detect_every": 0}, "detect_every"),
     ({"mask": "everything"}, "mask of policy 'closed_loop' must be one of"),
     ({"detector": "heuristic", "num_centers": 8}, "unknown option 'num_centers' for detector 'heuristic'"),
@@ -83,7 +90,7 @@ def _robot_pixels(u) -> np.ndarray:
 
 
 def test_clutter_episode_closes_on_an_object_without_info(clutter):
-    pol = make_policy("closed_loop", clutter, options={"detector": "heuristic", "detect_every": 4})
+    pol = make_policy("closed_loop", clutter, options={"detector": "heuristic", "detect_every": 4, "latency": 0.0})
     obs, _ = clutter.reset(seed=0)
     pol.reset(obs, NoPeeking())
     u = clutter.unwrapped

@@ -71,7 +71,7 @@ def test_guard_refuses_everything_else(env):
 
 def test_closed_loop_acts_through_the_public_interface(env):
     g, log = guarded(env)
-    policy = make_policy("closed_loop", g, options={"detector": "heuristic"})
+    policy = make_policy("closed_loop", g, options={"detector": "heuristic", "latency": 0.0})
     obs, info = g.reset(seed=0)
     policy.reset(obs, info)
     steps = 0
@@ -112,7 +112,7 @@ def test_scene_description_values(env):
     np.testing.assert_allclose(d.layout.lo, lo, atol=1e-12)
     np.testing.assert_allclose(d.layout.hi, hi, atol=1e-12)
     assert (d.margin, d.max_height) == (o.workspace_margin, o.max_height)
-    assert d.control_dt == pytest.approx(0.05) and d.max_linear_speed == 0.6 and d.max_angular_speed == 2.0
+    assert d.control_dt == pytest.approx(0.05) and d.max_linear_speed == 0.85 and d.max_angular_speed == 2.0
     assert (d.control_mode, d.obs_mode) == ("ee_twist", "rgbd")
     assert d.camera_K.shape == (3, 3) and not d.camera_K.flags.writeable
     obs, _ = env.reset(seed=1)

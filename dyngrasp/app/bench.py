@@ -2,15 +2,23 @@
 
 Episode ``i`` is the job of seed ``seed + i`` (:class:`dyngrasp.app.jobs.EpisodeJob`): ``env.reset(seed=seed + i)``
 and, for policies with a ``seed`` method such as ``random``, ``policy.seed(seed + i)``, so an episode's record
-depends only on its own job, whichever executor runs it and in whatever order.
+depends only on its own job, whichever executor runs it and in whatever order (but with a closed loop whose
+latency is ``measured``: it charges the wall clock of its detections in sim time, and the result says
+``"deterministic": false``).
+
+``--latency auto|measured|SECONDS`` (:func:`parse_latency`, :func:`with_latency`) sets the ``latency`` option of
+the policies that take one (:func:`latency_policies`).
 """
 
 from __future__ import annotations
 
 import argparse
 import copy
+import dataclasses
 import json
+import math
 import re
+import statistics
 import sys
 import time
 from collections.abc import Callable, Sequence
@@ -23,7 +31,7 @@ import yaml
 from ..evaluation.stats import summarize
 from ..executors import EXECUTORS, ExecutorError, WorkerDied, run_jobs
 from ..registry import OptionError
-from .jobs import EpisodeJob, JobError, check_env_id, run_episode
+from .jobs import EpisodeJob, JobError, check_env_id, compute_summary, run_episode
 
 __all__ = [
     "BenchError",
@@ -40,10 +48,18 @@ __all__ = [
     "same_across_workers",
     "add_executor_args",
     "run_options_from_args",
+    "parse_latency",
+    "latency_policies",
+    "with_latency",
+    "summarize_tracking",
+    "pool_compute_ms",
+    "LATENCY_MODES",
 ]
 
 _NUMBER = re.compile(r"[-+]?(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?")
 _KEY = re.compile(r"[A-Za-z_][A-Za-z0-9_]*(\.[A-Za-z_][A-Za-z0-9_]*)*")
+#: the named values of ``--latency`` (besides a number of seconds >= 0)
+LATENCY_MODES = ("auto", "measured")
 
 
 class BenchError(ValueError):
@@ -156,6 +172,100 @@ def _dotted(param: str, value: Any) -> dict[str, Any]:
     return d
 
 
+# ---------------------------------------------------------------------- latency
+def parse_latency(text: str) -> str | float:
+    """``--latency``: ``"auto"`` or ``"measured"`` (returned as such) or seconds of sim time >= 0 (a float).
+    Anything else raises :class:`BenchError`."""
+    t = str(text).strip()
+    if t.lower() in LATENCY_MODES:
+        return t.lower()
+    try:
+        v = float(t)
+    except ValueError:
+        raise BenchError(f"--latency must be auto, measured or seconds >= 0 (e.g. 0.05), got {text!r}") from None
+    if not math.isfinite(v) or v < 0.0:
+        raise BenchError(f"--latency must be auto, measured or a finite number of seconds >= 0, got {text!r}")
+    return v
+
+
+def _takes_latency(policy_name: str) -> bool:
+    import policies
+
+    return "latency" in {f.name for f in dataclasses.fields(policies.POLICIES.entry(policy_name).options)}
+
+
+def latency_policies() -> tuple[str, ...]:
+    """The registered policies whose options have a ``latency`` field (those ``--latency`` applies to)."""
+    import policies
+
+    return tuple(n for n in policies.POLICIES if _takes_latency(n))
+
+
+def with_latency(policy_name: str, policy_options: dict[str, Any] | None,
+                 latency: str | float | None) -> dict[str, Any]:
+    """``policy_options`` with ``latency`` (from :func:`parse_latency`; None: unchanged) set. Raises
+    :class:`BenchError` for an unknown policy, a policy without a ``latency`` option (naming those that have one)
+    and a ``latency`` policy option that says otherwise. The input is not modified."""
+    out = dict(policy_options or {})
+    if latency is None:
+        return out
+    try:
+        takes = _takes_latency(policy_name)
+    except OptionError as e:
+        raise BenchError(str(e)) from None
+    if not takes:
+        names = latency_policies()
+        raise BenchError(f"--latency does not apply to policy {policy_name!r}; it applies to "
+                         f"{', '.join(names) if names else 'no registered policy'}")
+    if "latency" in out and not _same_latency(out["latency"], latency):
+        raise BenchError(f"--latency {latency!r} conflicts with --policy-arg latency={out['latency']!r}; give one")
+    out["latency"] = latency
+    return out
+
+
+def _same_latency(a: Any, b: Any) -> bool:
+    num = (int, float)
+    if isinstance(a, num) and isinstance(b, num) and not isinstance(a, bool) and not isinstance(b, bool):
+        return float(a) == float(b)
+    return isinstance(a, str) and isinstance(b, str) and a.strip().lower() == b.strip().lower()
+
+
+# ---------------------------------------------------------------------- summaries
+def _median(xs: list[Any]) -> float | None:
+    ys = [float(x) for x in xs if x is not None]
+    return float(statistics.median(ys)) if ys else None
+
+
+def summarize_tracking(records: Sequence[dict[str, Any]]) -> dict[str, Any] | None:
+    """Over the episodes whose record has ``tracking`` (:class:`dyngrasp.app.track_eval.TrackingEval`):
+    medians of ``position_rmse_m`` (m) and ``velocity_rmse_mps`` (m/s) and of ``first_confirmed_s`` (sim s) over
+    the episodes that have them, the mean ``target_switches`` per episode, ``episodes`` (with a tracking section)
+    and ``confirmed`` (episodes with a confirmed target). None when no record has one."""
+    tr = [r["tracking"] for r in records if isinstance(r.get("tracking"), dict)]
+    if not tr:
+        return None
+    return {
+        "position_rmse_m": _median([t.get("position_rmse_m") for t in tr]),
+        "velocity_rmse_mps": _median([t.get("velocity_rmse_mps") for t in tr]),
+        "first_confirmed_s": _median([t.get("first_confirmed_s") for t in tr]),
+        "target_switches": float(statistics.fmean(float(t.get("target_switches", 0)) for t in tr)),
+        "episodes": len(tr),
+        "confirmed": sum(t.get("first_confirmed_s") is not None for t in tr),
+    }
+
+
+def pool_compute_ms(timings: Sequence[dict[str, Any] | None]) -> dict[str, dict[str, Any]] | None:
+    """Per stage p50 / p95 (ms of wall clock) and count over all control cycles of all episodes, pooled from
+    each episode's raw ``timing["stage_ms"]`` (:func:`dyngrasp.app.jobs.run_episode`). None without any."""
+    pooled: dict[str, list[float]] = {}
+    for t in timings:
+        if not t:
+            continue
+        for stage, xs in (t.get("stage_ms") or {}).items():
+            pooled.setdefault(stage, []).extend(xs)
+    return compute_summary(pooled) if pooled else None
+
+
 # ---------------------------------------------------------------------- runs
 @dataclass(frozen=True)
 class RunOptions:
@@ -249,7 +359,11 @@ def run_episodes(
     ``failures``, clutter stats), ``config`` (resolved env config), ``policy_config`` (the policy's resolved
     configuration: options, detector backend and checkpoint hash, threads), ``per_episode`` (seed, success,
     failure, time s, steps, return, clutter counts), ``video`` and ``run`` (executor, workers, wall time,
-    start-up time, episodes run and resumed: the only part that depends on where and when it ran).
+    start-up time, episodes run and resumed), ``privileged`` (the policy reads ground truth), and when the policy
+    has them: ``latency`` (its resolved latency model), ``deterministic: False`` (a measured latency: the records
+    follow this machine's wall clock), ``tracking`` (:func:`summarize_tracking`), ``compute_ms``
+    (:func:`pool_compute_ms`) and ``per_episode_timing`` (seed, per-episode ``compute_ms``). ``run``,
+    ``compute_ms`` and ``per_episode_timing`` depend on where and when it ran; the rest does not.
     """
     if episodes < 1:
         raise BenchError(f"episodes must be >= 1, got {episodes}")
@@ -279,6 +393,7 @@ def run_episodes(
     finally:
         bar.close()
     per_episode = [r["record"] for r in results]
+    timings = [r.get("timing") for r in results]
     result: dict[str, Any] = {
         "env": env_id,
         "policy": policy_name,
@@ -293,8 +408,34 @@ def run_episodes(
     result.update(config=same_across_workers([r["env_config"] for r in results], "env configuration"),
                   policy_config=same_across_workers([r["policy_config"] for r in results], "policy configuration"),
                   per_episode=per_episode, video=video)
+    result.update(_policy_facts(policy_name, result["policy_config"]))
+    tracking = summarize_tracking(per_episode)
+    if tracking is not None:
+        result["tracking"] = tracking
+    compute_ms = pool_compute_ms(timings)
+    if compute_ms is not None:
+        result["compute_ms"] = compute_ms
+        result["per_episode_timing"] = [{"seed": r["record"]["seed"], "compute_ms": r["timing"].get("compute_ms", {})}
+                                        for r in results if r.get("timing")]
     result["run"] = {**asdict(info), "wall_time_s": time.perf_counter() - t0}
     return result
+
+
+def _policy_facts(policy_name: str, policy_config: dict[str, Any]) -> dict[str, Any]:
+    """``privileged`` (the registry says so, as for ``expert``, or the policy's ``resolved()`` does), its
+    resolved ``latency`` when it has one and ``deterministic: False`` for a measured latency."""
+    import policies
+
+    resolved = policy_config.get("resolved")
+    resolved = resolved if isinstance(resolved, dict) else {}
+    out: dict[str, Any] = {"privileged": bool(policies.POLICIES.entry(policy_name).meta.get("privileged", False))
+                           or bool(resolved.get("privileged", False))}
+    latency = resolved.get("latency")
+    if isinstance(latency, dict):
+        out["latency"] = latency
+        if latency.get("mode") == "measured" or latency.get("deterministic") is False:
+            out["deterministic"] = False
+    return out
 
 
 def run_sweep(

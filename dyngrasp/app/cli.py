@@ -5,11 +5,24 @@
     dyngrasp bench --env ConveyorGrasp-v0 --policy closed_loop --episodes 100 --executor process --workers 2 \
         --out out/c.json [--resume]
     dyngrasp bench --env ClutterGrasp-v0 --policy expert --policy-arg grasp_source=planner
+    dyngrasp bench --env ConveyorGrasp-v0 --policy closed_loop --latency measured
     dyngrasp sweep --env ConveyorGrasp-v0 --policy expert --param conveyor.speed --values 0.02,0.05,0.1
     dyngrasp labels build --objects seen --limit 10 --workers 2
     dyngrasp eval-ap --detector heuristic --split seen --scenes 30 --out out/ap.json
 
-User errors (unknown env, policy or policy option, bad ``--set``) print one line and exit with code 2.
+``--latency auto|measured|SECONDS`` (bench, sweep) sets the perception latency the policy charges in sim time:
+``auto`` (the reference compute time of its detector configuration: deterministic), ``measured`` (the wall
+clock each detection takes on this machine: not deterministic, and the result says ``"deterministic": false``)
+or a fixed number of seconds >= 0. Not given: the policy's own default. It is the policy option ``latency``
+(the same as ``--policy-arg latency=...``; giving both with different values is an error) and applies only to
+policies that have one (the closed loop); the result JSON repeats the resolved latency model as ``latency``.
+
+With a policy that reports them, the result also holds ``tracking`` (its target track against the ground truth:
+:mod:`dyngrasp.app.track_eval`) and ``compute_ms`` (per stage p50 / p95 of wall-clock ms per control cycle);
+``privileged`` says whether the policy reads ground truth (``expert``).
+
+User errors (unknown env, policy or policy option, bad ``--set`` or ``--latency``) print one line and exit with
+code 2.
 """
 
 from __future__ import annotations
@@ -24,6 +37,7 @@ from typing import Any
 from .bench import (
     BenchError,
     add_executor_args,
+    parse_latency,
     parse_overrides,
     parse_policy_options,
     parse_values,
@@ -31,10 +45,11 @@ from .bench import (
     run_episodes,
     run_options_from_args,
     run_sweep,
+    with_latency,
 )
 from .io import write_json
 
-__all__ = ["main", "format_report", "format_sweep"]
+__all__ = ["main", "format_report", "format_sweep", "format_latency", "format_tracking", "format_compute"]
 
 
 def _pct(x: float | None) -> str:
@@ -82,10 +97,54 @@ def format_report(res: dict[str, Any]) -> str:
         if rem:
             lines.append(f"per episode    {sum(rem) / len(rem):.2f} objects left, "
                          f"{sum(knocked) / len(knocked):.2f} knocked off (mean)")
+    if res.get("privileged"):
+        lines.append("privileged     yes: the policy reads the simulator's ground truth, not only observations")
+    if isinstance(res.get("latency"), dict):
+        lines.append(format_latency(res["latency"]))
+    if res.get("deterministic") is False:
+        lines.append("NOT DETERMINISTIC  the latency is measured on this machine's wall clock: a rerun (another "
+                     "machine, another load) gives other records")
+    if isinstance(res.get("tracking"), dict):
+        lines.append(format_tracking(res["tracking"]))
+    if isinstance(res.get("compute_ms"), dict):
+        lines.append(format_compute(res["compute_ms"]))
     if res.get("video"):
         lines.append(f"video          {res['video']}")
     lines.append(format_run(res["run"]))
     return "\n".join(lines)
+
+
+def _ms(x: Any) -> str:
+    return "n/a" if x is None else f"{1000.0 * float(x):.1f} ms"
+
+
+def format_latency(lat: dict[str, Any]) -> str:
+    """One line on a resolved latency model: mode, compute and sensor latency (ms), deterministic or not."""
+    mode = lat.get("mode", "?")
+    det = "deterministic" if lat.get("deterministic", mode != "measured") else "not deterministic"
+    compute = _ms(lat.get("compute_s"))
+    if mode == "measured":
+        compute = f"measured ({compute} mean so far)" if lat.get("compute_s") is not None else "measured"
+    return f"latency        {mode}: compute {compute}, sensor {_ms(lat.get('sensor_s'))} per detection ({det})"
+
+
+def format_tracking(tr: dict[str, Any]) -> str:
+    """One line on the target tracking of a run (:func:`dyngrasp.app.bench.summarize_tracking`)."""
+    pos = "n/a" if tr.get("position_rmse_m") is None else f"{1000.0 * tr['position_rmse_m']:.1f} mm"
+    vel = "n/a" if tr.get("velocity_rmse_mps") is None else f"{tr['velocity_rmse_mps']:.3f} m/s"
+    return (f"tracking       median RMSE position {pos}, velocity {vel}; first confirmed median "
+            f"{_secs(tr.get('first_confirmed_s'))} ({tr.get('confirmed', 0)}/{tr.get('episodes', 0)} episodes); "
+            f"{tr.get('target_switches', 0.0):.2f} target switches/episode")
+
+
+def format_compute(cm: dict[str, dict[str, Any]]) -> str:
+    """One line of per-stage compute times: p50/p95 ms (wall clock) over all control cycles."""
+    def one(name: str, s: dict[str, Any]) -> str:
+        if s.get("p50") is None:
+            return f"{name} n/a"
+        return f"{name} {s['p50']:.2f}/{s['p95']:.2f} ({s['count']})"
+
+    return "compute ms     p50/p95 (cycles): " + ", ".join(one(k, v) for k, v in cm.items())
 
 
 def format_run(run: dict[str, Any]) -> str:
@@ -115,6 +174,8 @@ def format_sweep(rows: Sequence[dict[str, Any]], param: str) -> str:
         med = r["time_to_grasp_s"]["median"]
         lines.append(f"{v:<{w}}  {r['successes']:>4}/{r['episodes']:<4}  {_pct(r['success_rate']):>6}  "
                      f"{_ci(r['ci95']):<14}  {_secs(med):>9}")
+    if any(r.get("deterministic") is False for r in rows):
+        lines.append("NOT DETERMINISTIC  the latency is measured on this machine's wall clock")
     return "\n".join(lines)
 
 
@@ -135,6 +196,10 @@ def _common(p: argparse.ArgumentParser) -> None:
                    help="policy option with a YAML value, repeatable: --policy-arg grasp_source=planner "
                         "(the fields of policies.options: expert: grasp_source=oracle|planner, max_tilt_deg; "
                         "closed_loop: detector=rngnet|heuristic|cgn|random, detector_options={...}, ...)")
+    p.add_argument("--latency", default=None, metavar="auto|measured|SECONDS",
+                   help="perception latency charged in sim time (the policy option latency; closed_loop only): "
+                        "auto (the detector's reference compute time, deterministic), measured (this machine's "
+                        "wall clock per detection: not deterministic) or seconds >= 0; default: the policy's own")
     p.add_argument("--episodes", type=_positive_int, default=10, help="episodes (per value for sweep)")
     p.add_argument("--seed", type=int, default=0, help="episode i is reset with seed + i")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
@@ -169,15 +234,25 @@ def build_parser() -> argparse.ArgumentParser:
     from .eval_ap import add_parser as add_eval_ap
 
     add_eval_ap(sub, _positive_int)
+    from .demo import add_parser as add_demo
+
+    add_demo(sub, _positive_int)
     from .cli_rngnet import add_parsers
 
     add_parsers(sub, _positive_int)
     return parser
 
 
+def _policy_options(args: argparse.Namespace) -> dict[str, Any]:
+    """The policy options of ``--policy-arg`` with ``--latency`` merged in (:func:`with_latency`)."""
+    options = parse_policy_options(args.policy_options)
+    latency = None if args.latency is None else parse_latency(args.latency)
+    return with_latency(args.policy, options, latency)
+
+
 def _bench(args: argparse.Namespace) -> int:
     overrides = parse_overrides(args.overrides)
-    options = parse_policy_options(args.policy_options)
+    options = _policy_options(args)
     res = run_episodes(args.env, args.policy, args.episodes, args.seed, overrides, video=args.video,
                        progress=not args.no_progress, policy_options=options, run=run_options_from_args(args))
     print(format_report(res))
@@ -190,7 +265,7 @@ def _bench(args: argparse.Namespace) -> int:
 def _sweep(args: argparse.Namespace) -> int:
     overrides = parse_overrides(args.overrides)
     values = parse_values(args.values)
-    options = parse_policy_options(args.policy_options)
+    options = _policy_options(args)
     rows = run_sweep(args.env, args.policy, args.param, values, args.episodes, args.seed, overrides,
                      progress=not args.no_progress, policy_options=options, run=run_options_from_args(args))
     print(format_sweep(rows, args.param))
@@ -233,9 +308,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         from .cli_rngnet import COMMANDS, UserError
 
         try:
+            from .demo import demo_command
             from .eval_ap import eval_ap_command
 
-            cmds = {"bench": _bench, "sweep": _sweep, "labels": _labels, "eval-ap": eval_ap_command, **COMMANDS}
+            cmds = {"bench": _bench, "sweep": _sweep, "labels": _labels, "eval-ap": eval_ap_command,
+                    "demo": demo_command, **COMMANDS}
             return cmds[args.command](args)
         except UserError as e:
             raise BenchError(str(e)) from None

@@ -3,9 +3,15 @@ seed, compute threads), and :func:`run_episode` runs it anywhere (this process, 
 and returns its record.
 
 An episode's record depends only on its job: the env is reset with the job's seed, a seeded policy is reseeded
-with it, torch's thread count is pinned to the job's ``threads``, and nothing reads the wall clock. Each worker
-keeps the env and policy of its last job specification and reuses them for the next job with the same one
-(env resets are deterministic), so a worker builds them once per run.
+with it, torch's thread count is pinned to the job's ``threads``, and nothing reads the wall clock (but a
+closed loop with ``latency="measured"``, which charges its detections' wall-clock time in sim time: such a run
+is not deterministic). Each worker keeps the env and policy of its last job specification and reuses them for
+the next job with the same one (env resets are deterministic), so a worker builds them once per run.
+
+A policy with a ``target_estimate()`` method (the closed loop) also gets its target track scored against the
+ground truth (:class:`dyngrasp.app.track_eval.TrackingEval`, the record's ``tracking``); one with
+``diagnostics()`` gives its per-stage compute times and counters. Those times are wall clock: they go into the
+result's ``timing`` section, never into the ``record``, which stays the same on every executor.
 """
 
 from __future__ import annotations
@@ -17,12 +23,16 @@ from pathlib import Path
 from typing import Any
 
 from .io import stdout_to_stderr
+from .track_eval import TrackingEval
 
 __all__ = ["EpisodeJob", "run_episode", "make_env", "check_env_id", "JobError", "MAX_VIDEO_FRAMES", "CLUTTER_KEYS",
-           "pin_threads"]
+           "pin_threads",
+           "compute_summary", "STAGES"]
 
 MAX_VIDEO_FRAMES = 600
 CLUTTER_KEYS = ("attempts", "successful_attempts", "num_objects", "remaining", "knocked_off_count")
+#: the stages of a policy's ``diagnostics()["stage_ms"]``, in the order they are reported
+STAGES = ("detect", "track", "select", "control", "cycle")
 
 
 class JobError(ValueError):
@@ -168,9 +178,51 @@ class _Video:
             self.frames += 1
 
 
+def _percentile(xs: list[float], q: float) -> float:
+    """The ``q``-th percentile (0..100) of non-empty ``xs``, linear between order statistics (NumPy's default)."""
+    ys = sorted(xs)
+    pos = (len(ys) - 1) * q / 100.0
+    lo = math.floor(pos)
+    hi = min(lo + 1, len(ys) - 1)
+    return ys[lo] + (ys[hi] - ys[lo]) * (pos - lo)
+
+
+def compute_summary(stage_ms: Any) -> dict[str, dict[str, Any]]:
+    """``{stage: {"p50", "p95", "count"}}`` of per-cycle wall-clock times (ms) by stage (a mapping of lists); the
+    stages of :data:`STAGES` first, then any others; a stage without samples gets None percentiles."""
+    out: dict[str, dict[str, Any]] = {}
+    if not isinstance(stage_ms, dict):
+        return out
+    for name in [*[k for k in STAGES if k in stage_ms], *sorted(k for k in stage_ms if k not in STAGES)]:
+        xs = [float(x) for x in (stage_ms[name] or ()) if x is not None and math.isfinite(float(x))]
+        out[str(name)] = ({"p50": _percentile(xs, 50.0), "p95": _percentile(xs, 95.0), "count": len(xs)} if xs
+                          else {"p50": None, "p95": None, "count": 0})
+    return out
+
+
+def _timing(diag: Any) -> tuple[dict[str, Any], dict[str, int]]:
+    """The ``timing`` section of a policy's ``diagnostics()`` (``compute_ms`` summary and the raw ``stage_ms``,
+    ms rounded to 1 us, for exact pooled percentiles across episodes) and its counters."""
+    if not isinstance(diag, dict):
+        return {}, {}
+    raw = diag.get("stage_ms") or {}
+    stage_ms = {str(k): [round(float(x), 3) for x in (v or ()) if x is not None and math.isfinite(float(x))]
+                for k, v in (raw.items() if isinstance(raw, dict) else ())}
+    counts = {str(k): int(_plain(v)) for k, v in (diag.get("counts") or {}).items()
+              if isinstance(_plain(v), (int, float)) and not isinstance(v, bool)}
+    return {"compute_ms": compute_summary(stage_ms), "stage_ms": stage_ms}, counts
+
+
 def run_episode(job: EpisodeJob) -> dict[str, Any]:
     """Run one episode; returns ``{"record": episode_record(...), "env_config": the resolved env config,
-    "policy_config": the policy's resolved configuration}`` (all JSON-able)."""
+    "policy_config": the policy's resolved configuration}`` (all JSON-able).
+
+    With a policy that has ``target_estimate()``, the record also holds ``tracking``
+    (:meth:`TrackingEval.summary`: each estimate, made from the observation at sim time t, is scored against the
+    info at t, i.e. the info before the step). With one that has ``diagnostics()``, the record holds its
+    ``policy_counts`` and the result a ``timing`` section: ``compute_ms`` (per stage p50, p95 in ms of wall
+    clock and the number of cycles) and ``stage_ms`` (the raw per-cycle times, ms). ``timing`` depends on the
+    machine: it is kept out of the record."""
     env, policy, policy_config = _Worker.get(job)
     u = env.unwrapped
     cfg = u.cfg
@@ -179,13 +231,18 @@ def run_episode(job: EpisodeJob) -> dict[str, Any]:
         policy.seed(job.seed)
     obs, info = env.reset(seed=job.seed)
     policy.reset(obs, info)
+    estimate = getattr(policy, "target_estimate", None)
+    tracking = TrackingEval() if callable(estimate) else None
     video = _Video(job.video, u.metadata.get("render_fps", cfg.sim.control_hz)) if job.video else None
     try:
         if video is not None:
             video.add(env.render())
         steps, ret = 0, 0.0
         while True:
-            obs, reward, terminated, truncated, info = env.step(policy.act(obs, info))
+            action = policy.act(obs, info)
+            if tracking is not None:
+                tracking.add(info, estimate())  # the info of the observation the action was computed from
+            obs, reward, terminated, truncated, info = env.step(action)
             steps += 1
             ret += float(reward)
             if video is not None:
@@ -197,5 +254,13 @@ def run_episode(job: EpisodeJob) -> dict[str, Any]:
     finally:
         if video is not None:
             video.writer.close()
-    return {"record": episode_record(job.seed, info, steps, ret), "env_config": cfg.to_dict(),
-            "policy_config": policy_config}
+    record = episode_record(job.seed, info, steps, ret)
+    out: dict[str, Any] = {"record": record, "env_config": cfg.to_dict(), "policy_config": policy_config}
+    if tracking is not None:
+        record["tracking"] = tracking.summary()
+    diagnostics = getattr(policy, "diagnostics", None)
+    if callable(diagnostics):
+        timing, counts = _timing(diagnostics())
+        record["policy_counts"] = counts
+        out["timing"] = timing
+    return out

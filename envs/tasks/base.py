@@ -187,6 +187,22 @@ class Task(ABC):
             })
         return out
 
+    def obstacles_info(self, max_size: float = 0.6) -> list[dict]:
+        """Privileged axis-aligned boxes (world, m) of the scene's obstacles that are not the support: each
+        ``{"name", "lo", "hi"}``. Bodies larger than ``max_size`` m on an axis (the table, the belt) are the
+        support plane, which the scene description already gives; bodies that are gone are left out."""
+        out = []
+        for name in self.obstacles:
+            try:
+                lo, hi = self.sim.aabb(name)
+            except Exception:  # noqa: BLE001 - pybullet raises a bare error for a removed body
+                continue
+            ext = hi - lo
+            if (ext > max_size).any() or (ext < 1e-3).any():
+                continue
+            out.append({"name": name, "lo": np.asarray(lo, float), "hi": np.asarray(hi, float)})
+        return out
+
     def dense_reward(self) -> float:
         """Shaped reward in [-1, 1] per step; see the env docstrings."""
         ee, _ = self.robot.ee_pose()
