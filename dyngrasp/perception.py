@@ -42,8 +42,8 @@ from .pointcloud import rays
 from .tracking import Candidate, candidates_from_grasps
 from .validation import finite_vector, workspace_box
 
-__all__ = ["SceneLayout", "SceneDescription", "MaskOptions", "Blob", "Perception", "Perceiver", "workspace_mask",
-           "world_points"]
+__all__ = ["SceneLayout", "SceneDescription", "MaskOptions", "ClearanceOptions", "Blob", "Perception", "Perceiver",
+           "workspace_mask", "world_points"]
 
 MASK_MODES = ("foreground", "workspace")
 
@@ -149,6 +149,33 @@ class MaskOptions:
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not lo_hi[0] <= v <= lo_hi[1]:
                 raise ValueError(f"MaskOptions.{f.name} must be a number in [{lo_hi[0]}, {lo_hi[1]}] (m), got {v!r}")
             object.__setattr__(self, f.name, float(v))
+
+
+@dataclass(frozen=True)
+class ClearanceOptions:
+    """The Perceiver's test of each grasp against what the camera sees (:meth:`Perceiver.perceive`): the Panda
+    hand's boxes (:func:`dyngrasp.panda_hand.panda_box_test`: the two fingers, opened fully as the hand comes
+    down, and the hand body) must hold none of the observed points, at the grasp and at each ``corridor`` offset
+    (m) back along the approach. The observed points are the foreground of the whole workspace (every object,
+    a giver's hand and arm; not the support, whose clearance is the controller's floor; not the robot), thinned
+    to one per ``voxel`` (m) cube; the fingers keep ``margin`` (m) from them along the closing axis (the test is
+    repeated with the grasp shifted by +-margin along it). Only the ``max_tested`` best-scored grasps are tested
+    (and kept)."""
+
+    corridor: tuple[float, ...] = (0.0, 0.03, 0.06, 0.10)
+    margin: float = field(default=0.015, metadata={"range": (0.0, 0.1), "help": "m"})
+    voxel: float = field(default=0.006, metadata={"range": (0.001, 0.05), "help": "m"})
+    max_tested: int = field(default=48, metadata={"range": (1, 10_000)})
+
+    def __post_init__(self) -> None:
+        c = tuple(float(x) for x in self.corridor)
+        if not c or any(not math.isfinite(x) or x < 0 for x in c):
+            raise ValueError(f"ClearanceOptions.corridor must be offsets >= 0 (m), got {self.corridor!r}")
+        object.__setattr__(self, "corridor", c)
+        if not 0.001 <= float(self.voxel) <= 0.05:
+            raise ValueError(f"ClearanceOptions.voxel must be in [0.001, 0.05] m, got {self.voxel!r}")
+        if isinstance(self.max_tested, bool) or not isinstance(self.max_tested, int) or self.max_tested < 1:
+            raise ValueError(f"ClearanceOptions.max_tested must be an int >= 1, got {self.max_tested!r}")
 
 
 class Blob(NamedTuple):
@@ -261,7 +288,8 @@ class Perceiver:
     :class:`SceneLayout`; ``options``: :class:`MaskOptions`. It keeps the pixel rays of the last intrinsics
     and image size, nothing else between frames."""
 
-    def __init__(self, detector: GraspDetector, layout: SceneLayout, options: MaskOptions | None = None) -> None:
+    def __init__(self, detector: GraspDetector, layout: SceneLayout, options: MaskOptions | None = None,
+                 clearance: ClearanceOptions | None = None) -> None:
         if not callable(getattr(detector, "detect", None)):
             raise TypeError(f"detector must have a detect(frame, mask) method, got {type(detector).__name__}")
         if not isinstance(layout, SceneLayout):
@@ -269,9 +297,13 @@ class Perceiver:
         options = MaskOptions() if options is None else options
         if not isinstance(options, MaskOptions):
             raise TypeError(f"options must be MaskOptions, got {type(options).__name__}")
+        if clearance is not None and not isinstance(clearance, ClearanceOptions):
+            raise TypeError(f"clearance must be ClearanceOptions or None, got {type(clearance).__name__}")
         self.detector = detector
         self.layout = layout
         self.options = options
+        self.clearance = clearance
+        self.rejected = 0  # grasps the clearance test dropped, over the Perceiver's life
         self._rays: tuple[tuple, np.ndarray] | None = None  # ((shape, K bytes), rays)
 
     def pixel_rays(self, frame: RGBDFrame) -> np.ndarray:
@@ -289,6 +321,31 @@ class Perceiver:
         frame = _frame(frame)
         return workspace_mask(frame, self.layout, robot_state.q, robot_state.width, self.options, centre,
                               region=region, pixel_rays=self.pixel_rays(frame))
+
+    def _clear(self, grasps: GraspSet, frame: RGBDFrame, robot_state: RobotState) -> GraspSet:
+        """The best ``max_tested`` grasps whose hand and approach corridor hold no observed point."""
+        from .panda import MAX_OPENING
+        from .panda_hand import panda_box_test
+        from .pointcloud import voxel_filter
+
+        c = self.clearance
+        g = grasps.sorted()[: c.max_tested]
+        opts = MaskOptions(mode="foreground", fg_height=self.options.fg_height, link_radius=self.options.link_radius,
+                           hand_radius=self.options.hand_radius, finger_radius=self.options.finger_radius)
+        m, _ = workspace_mask(frame, self.layout, robot_state.q, robot_state.width, opts,
+                              pixel_rays=self.pixel_rays(frame))
+        pts = world_points(frame, self.pixel_rays(frame))[m]
+        if not len(pts):
+            return g
+        pts = voxel_filter(pts, c.voxel)
+        x, y = g.rotations[:, :, 0], g.rotations[:, :, 1]  # approach, closing axis
+        open_w = np.full(len(g), MAX_OPENING)
+        hit = np.zeros(len(g), bool)
+        for back in c.corridor:
+            for side in ((0.0, c.margin, -c.margin) if c.margin > 0 else (0.0,)):
+                hit |= panda_box_test(pts, g.translations - back * x + side * y, g.rotations, open_w, g.depths)
+        self.rejected += int(hit.sum())
+        return g[np.nonzero(~hit)[0]]
 
     def perceive(self, frame: RGBDFrame, robot_state: RobotState, centre: np.ndarray | None = None,
                  min_pixels: int = 30, region: np.ndarray | None = None) -> Perception:
@@ -310,4 +367,6 @@ class Perceiver:
                 raise ValueError(f"detector.detect must return camera-frame grasps, got frame {g.frame!r}")
             if len(g):
                 grasps = g.transformed(frame.T_world_cam, "world")
+            if len(grasps) and self.clearance is not None:
+                grasps = self._clear(grasps, frame, robot_state)
         return Perception(grasps, tuple(candidates_from_grasps(grasps, stamp)), m, blob, stamp, detected)

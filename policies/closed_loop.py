@@ -55,7 +55,7 @@ from dyngrasp.control import CONTROLLERS, Target
 from dyngrasp.detection.registry import DETECTORS, detector_config, make_detector
 from dyngrasp.latency import LATENCIES, MissingReferenceError
 from dyngrasp.panda import RobotState
-from dyngrasp.perception import MaskOptions, Perceiver, workspace_mask
+from dyngrasp.perception import ClearanceOptions, MaskOptions, Perceiver, workspace_mask
 from dyngrasp.registry import OptionError, resolved_config
 from dyngrasp.selection import SELECTORS, SelectionInput, predict_tracks
 from dyngrasp.tracking import TRACKERS
@@ -85,7 +85,11 @@ LOOP_DEFAULTS = {"staged": ("kalman", "best", "ruckig"), "algorithm1": ("none", 
 _PERCEIVING = ("search", "approach", "descend")
 #: the loop's defaults for the kalman tracker (tuned on seeds 100-103, never on the reported 0-49): detections of
 #: one grasp scatter by ~1 cm from frame to frame (RNGNet), and the targets accelerate gently
-TRACKER_DEFAULTS = {"measurement_noise": 0.01, "maneuver_accel_noise": 0.5, "rotation_gain": 0.3}
+TRACKER_DEFAULTS = {"models": ("cv", "maneuver"), "measurement_noise": 0.01, "maneuver_accel_noise": 0.5,
+                    "rotation_gain": 0.3}
+#: m/s: the target's velocity must be known this well (its filter's sqrt(trace(P_v) / 3)) before the descent: a
+#: converged filter on RNGNet's detections at 10 Hz reports ~0.045 m/s; a young track or one that missed detections more
+DESCEND_VELOCITY_STD = 0.05
 DESCEND_ROTATION = 0.25  # rad: the EE's orientation must be this close to the grasp's before the descent
 
 
@@ -162,7 +166,8 @@ class ClosedLoopPolicy:
         # detectors fit the support plane and test collisions on the masked cloud: the support stays in
         self.mask_mode = o.mask if o.mask != "auto" else ("foreground" if o.detector == "rngnet" else "workspace")
         self.mask_options = MaskOptions(mode=self.mask_mode, fg_height=o.fg_height, track_radius=o.track_radius)
-        self.perceiver = Perceiver(self.detector, self.layout, self.mask_options)
+        self.perceiver = Perceiver(self.detector, self.layout, self.mask_options,
+                                   ClearanceOptions() if o.clearance_check else None)
         self.extra_depth = o.extra_depth
 
     def _make_latency(self, o: ClosedLoopOptions) -> Any:
@@ -257,8 +262,9 @@ class ClosedLoopPolicy:
 
     def target_estimate(self) -> dict[str, Any] | None:
         """The target track's grasp point (world, m) and velocity (m/s) predicted to the time of the last
-        observation, or None without a target (for evaluation: ``dyngrasp.app.track_eval``)."""
-        if self.target is None or self.hold is None:
+        observation while the hand goes for it (approach, descent), else None (for evaluation:
+        ``dyngrasp.app.track_eval``)."""
+        if self.target is None or self.hold is None or self.phase not in ("approach", "descend"):
             return None
         p, v, _, _ = self.hold
         return {"track_id": int(self.target), "t": self.t, "position": p.copy(), "velocity": v.copy(),
@@ -398,6 +404,13 @@ class ClosedLoopPolicy:
         spread = max(np.linalg.norm(x - v) for _, x in self.vel_hist)
         return spread < 0.03 + 0.1 * float(np.linalg.norm(v))
 
+    def _velocity_std(self) -> float:
+        """The target track's velocity uncertainty (m/s): sqrt(trace(P_velocity) / 3) of its filter."""
+        cov = getattr(self.target_track, "covariance", None)
+        if cov is None or not np.any(cov):
+            return 0.0  # no filter (tracker none): nothing to wait for
+        return math.sqrt(max(0.0, float(np.trace(np.asarray(cov)[3:, 3:]))) / 3.0)
+
     def _drive(self, ee: np.ndarray, R_ee: Rotation, pos: np.ndarray, vel: np.ndarray, M: np.ndarray | None,
                relative_speed: float | None = None) -> np.ndarray:
         cmd = self.controller.step(ee, R_ee.as_matrix(), Target(pos, vel, M, relative_speed=relative_speed))
@@ -434,7 +447,7 @@ class ClosedLoopPolicy:
         a = M[:, 2]
         pre = g - PREGRASP_HEIGHT * a
         pre[2] = max(pre[2], g[2] + 0.5 * PREGRASP_HEIGHT)
-        steady = self._steady(v)
+        steady = self._steady(v) and self._velocity_std() < DESCEND_VELOCITY_STD
         near = np.linalg.norm(pre[:2] - ee[:2]) < 0.02 and abs(pre[2] - ee[2]) < 0.04
         if near and steady and np.linalg.norm(rotation_error(R_ee, M)) < DESCEND_ROTATION:
             self.phase, self.timer = "descend", 0.0

@@ -63,6 +63,9 @@ class ClosedLoopOptions:
     max_candidates: int = field(default=8, metadata={"range": (1, 1000), "help": "best-scored candidates per "
                                                       "detection passed to the tracker"})
     mask: Literal["auto", "foreground", "workspace"] = "auto"
+    clearance_check: bool = field(default=True, metadata={"help": "rgbd tiers: drop grasps whose open hand or "
+                                                          "approach corridor holds observed points "
+                                                          "(dyngrasp.perception.ClearanceOptions)"})
     max_tilt_deg: float = _f(35.0, 0.0, 60.0, "deg: steepest approach tilt from straight down")
     oracle_max_tilt_deg: float = _f(20.0, 0.0, 60.0, "deg: the same for the oracle tiers' ground-truth grasps")
     max_width: float = _f(MAX_OPENING, 0.01, MAX_OPENING, "m")
