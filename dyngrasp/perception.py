@@ -160,7 +160,8 @@ class ClearanceOptions:
     a giver's hand and arm; not the support, whose clearance is the controller's floor; not the robot), thinned
     to one per ``voxel`` (m) cube; the fingers keep ``margin`` (m) from them along the closing axis (the test is
     repeated with the grasp shifted by +-margin along it). Only the ``max_tested`` best-scored grasps are tested
-    (and kept)."""
+    (and kept). Unlike :class:`dyngrasp.detection.HandFilter` (one frame, the whole cloud, the grasp pose only), it
+    leaves out the robot's own pixels and tests the path the hand comes down."""
 
     corridor: tuple[float, ...] = (0.0, 0.03, 0.06, 0.10)
     margin: float = field(default=0.015, metadata={"range": (0.0, 0.1), "help": "m"})
@@ -172,6 +173,10 @@ class ClearanceOptions:
         if not c or any(not math.isfinite(x) or x < 0 for x in c):
             raise ValueError(f"ClearanceOptions.corridor must be offsets >= 0 (m), got {self.corridor!r}")
         object.__setattr__(self, "corridor", c)
+        m = self.margin
+        if isinstance(m, bool) or not isinstance(m, (int, float)) or not 0.0 <= m <= 0.1:
+            raise ValueError(f"ClearanceOptions.margin must be a number in [0, 0.1] m, got {m!r}")
+        object.__setattr__(self, "margin", float(m))
         if not 0.001 <= float(self.voxel) <= 0.05:
             raise ValueError(f"ClearanceOptions.voxel must be in [0.001, 0.05] m, got {self.voxel!r}")
         if isinstance(self.max_tested, bool) or not isinstance(self.max_tested, int) or self.max_tested < 1:
@@ -187,7 +192,8 @@ class Blob(NamedTuple):
 
 @dataclass(frozen=True, eq=False)
 class Perception:
-    """What one frame gave: ``grasps`` (world frame, best first as the detector ranked them; empty when the mask
+    """What one frame gave: ``grasps`` (world frame, best first as the detector ranked them, or by score after a
+    clearance test; empty when the mask
     kept fewer than ``min_pixels`` pixels or the detector found none), the same grasps as ``candidates``
     stamped with ``stamp`` (s, the frame's capture time), the ``mask`` (H, W bool) they were detected in, the
     ``blob`` near the centre (or None) and ``detected``: whether the detector ran."""

@@ -78,6 +78,7 @@ class _Plan:
     grasps: list[Any]  # OracleGrasp, object frame
     q: Rotation  # the object's orientation at planning time
     object_id: int
+    T: np.ndarray  # the object's latest pose (4x4, world)
 
 
 def _pose(o: dict) -> np.ndarray:
@@ -156,7 +157,8 @@ class OraclePerceiver:
                                   self.support_height, top=self.top, avoid=self.failed.get(o["name"]))
         if o["name"] not in self._ids:
             self._ids[o["name"]] = len(self._ids)
-        return _Plan(list(found), Rotation.from_quat(np.asarray(o["quaternion"], float)), self._ids[o["name"]])
+        return _Plan(list(found), Rotation.from_quat(np.asarray(o["quaternion"], float)), self._ids[o["name"]],
+                     _pose(o))
 
     def report_failure(self, object_name: str | None, position: np.ndarray) -> None:
         """A grasp near ``position`` (world, m) on ``object_name`` failed: its next plan avoids that grasp."""
@@ -165,8 +167,10 @@ class OraclePerceiver:
         plan = self._plans.pop(object_name)
         if not plan.grasps:
             return
-        # the planned grasp nearest the failed position, re-planned with it avoided
-        self.failed.setdefault(object_name, []).append(plan.grasps[0])
+        # the planned grasp nearest the failed position (at the object's latest pose); the next plan avoids it
+        T = plan.T
+        d = [np.linalg.norm(T[:3, :3] @ g.centre + T[:3, 3] - np.asarray(position, float)) for g in plan.grasps]
+        self.failed.setdefault(object_name, []).append(plan.grasps[int(np.argmin(d))])
 
     def object_at(self, position: np.ndarray, objects: list[dict]) -> str | None:
         """The name of the object whose centre is nearest ``position`` (world, m), or None."""
@@ -192,7 +196,7 @@ class OraclePerceiver:
             if plan is None or (q * plan.q.inv()).magnitude() > REPLAN_TURN:
                 plan = self._plans[o["name"]] = self._plan(o, objects, obstacles)
                 planned += 1
-            T = _pose(o)
+            T = plan.T = _pose(o)
             for g in plan.grasps:
                 cands.append(Candidate(T[:3, :3] @ g.centre + T[:3, 3], T[:3, :3] @ g.rotation, float(g.width),
                                        float(g.score), float(stamp), 0.0, plan.object_id))

@@ -224,7 +224,8 @@ class ClosedLoopPolicy:
         self.last_v = np.zeros(3)
         self.target_track: Any = None
         self.counts: dict[str, int] = {}
-        self.stage_ms: dict[str, list[float]] = {k: [] for k in ("detect", "track", "select", "control", "cycle")}
+        self.stage_ms: dict[str, list[float]] = {k: [] for k in ("detect", "track", "select", "control", "cycle",
+                                                                 "detect_cycle")}
         self.switches = 0
         self.first_confirmed: float | None = None
         self.last_candidates = np.zeros((0, 3))
@@ -247,6 +248,7 @@ class ClosedLoopPolicy:
         self.t = self.steps * self.dt
         self.steps += 1
         self.timer += self.dt
+        n_detect = len(self.stage_ms["detect"])
         if self.phase in _PERCEIVING:
             self._perceive(obs, info, robot)
         if self.phase in ("search", "approach"):
@@ -256,8 +258,11 @@ class ClosedLoopPolicy:
         t0 = time.perf_counter()
         ee, R_ee, width = robot.ee_position, Rotation.from_quat(robot.ee_quaternion), robot.width
         action = getattr(self, f"_{self.phase}")(ee, R_ee, width)
-        self.stage_ms["control"].append(1000.0 * (time.perf_counter() - t0))
-        self.stage_ms["cycle"].append(1000.0 * (time.perf_counter() - t_cycle))
+        now = time.perf_counter()
+        self.stage_ms["control"].append(1000.0 * (now - t0))
+        self.stage_ms["cycle"].append(1000.0 * (now - t_cycle))
+        if len(self.stage_ms["detect"]) > n_detect:  # a cycle that ran the detector
+            self.stage_ms["detect_cycle"].append(1000.0 * (now - t_cycle))
         return action
 
     def target_estimate(self) -> dict[str, Any] | None:
@@ -271,8 +276,9 @@ class ClosedLoopPolicy:
                 "confirmed": True}
 
     def diagnostics(self) -> dict[str, Any]:
-        """JSON-able per-episode extras: per-cycle wall-clock ms of each stage, target switches, the time of the
-        first confirmed track, event counts and the latency model's counters."""
+        """JSON-able per-episode extras: per-cycle wall-clock ms of each stage (``detect_cycle``: the whole cycle,
+        of the cycles that ran the detector), target switches, the time of the first confirmed track, event counts
+        and the latency model's counters."""
         return {"stage_ms": {k: list(v) for k, v in self.stage_ms.items()}, "target_switches": self.switches,
                 "first_confirmed_s": self.first_confirmed, "counts": {**self.counts, **self.latency.stats()}}
 

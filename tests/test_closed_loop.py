@@ -111,4 +111,64 @@ def test_clutter_episode_closes_on_an_object_without_info(clutter):
             break
     assert checked > 0
     assert info["attempts"] >= 1
-    assert touched, pol.stats
+    assert touched, pol.counts
+
+
+def _episode(env, pol, seed: int) -> dict:
+    pol.seed(seed)
+    obs, info = env.reset(seed=seed)
+    pol.reset(obs, info)
+    while True:
+        obs, _, term, trunc, info = env.step(pol.act(obs, info))
+        if term or trunc:
+            return info
+
+
+def test_oracle_tier_reads_info_and_says_it_is_privileged():
+    env = gym.make("ConveyorGrasp-v0", obs_mode="state")
+    pol = make_policy("closed_loop", env, options={"detector": "oracle"})
+    res = pol.resolved()
+    assert res["privileged"] is True and res["tier"] == "oracle"
+    assert res["latency"]["compute_s"] == 0.0 and res["latency"]["deterministic"] is True
+    obs, _ = env.reset(seed=200)
+    pol.reset(obs, {})
+    with pytest.raises(ValueError, match="reads ground truth from info"):
+        pol.act(obs, {})
+    env.close()
+
+
+def test_loops_resolve_their_stages(clutter):
+    a1 = make_policy("closed_loop", clutter, options={"detector": "heuristic", "latency": 0.0, "loop": "algorithm1"})
+    assert (a1.tracker_name, a1.selector_name, a1.controller_name) == ("none", "greedy", "p")
+    mixed = make_policy("closed_loop", clutter, options={"detector": "heuristic", "latency": 0.0, "loop": "algorithm1",
+                                                         "tracker": "kalman", "controller": "ruckig"})
+    assert (mixed.tracker_name, mixed.selector_name, mixed.controller_name) == ("kalman", "greedy", "ruckig")
+    staged = make_policy("closed_loop", clutter, options={"detector": "heuristic", "latency": 0.05})
+    res = staged.resolved()
+    assert res["privileged"] is False and res["loop"] == "staged"
+    assert res["tracker"]["name"] == "kalman" and res["controller"]["name"] == "ruckig"
+    assert res["latency"]["compute_s"] == 0.05 and res["latency"]["mode"] == "fixed"
+    with pytest.raises(ValueError, match="latency=auto has no reference compute time for detector 'heuristic'"):
+        make_policy("closed_loop", clutter, options={"detector": "heuristic"})
+
+
+def test_oracle_tier_grasps_a_belt_object():
+    env = gym.make("ConveyorGrasp-v0", obs_mode="state")
+    pol = make_policy("closed_loop", env, options={"detector": "oracle"})
+    info = _episode(env, pol, 200)
+    assert info["success"], (info["failure"], pol.counts)
+    d = pol.diagnostics()
+    assert d["counts"]["lifts"] >= 1 and d["first_confirmed_s"] is not None
+    assert len(d["stage_ms"]["cycle"]) == round(info["time"] / env.unwrapped.control_dt)
+    env.close()
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("env_id, overrides", [("ConveyorGrasp-v0", {"conveyor": {"speed": 0.15}}),
+                                               ("HandoverGrasp-v0", {}), ("ClutterGrasp-v0", {})])
+def test_oracle_tier_grasps_on_a_few_seeds(env_id, overrides):
+    env = gym.make(env_id, obs_mode="state", **overrides)
+    pol = make_policy("closed_loop", env, options={"detector": "oracle"})
+    wins = sum(bool(_episode(env, pol, seed)["success"]) for seed in (201, 202, 203))
+    env.close()
+    assert wins >= 2

@@ -355,3 +355,80 @@ def test_bad_input_gives_clear_errors():
     a = make().step([0.5, 0.0, 0.3], q, Target([0.6, 0.0, 0.3], np.zeros(3), R0))
     b = make().step([0.5, 0.0, 0.3], R0, Target([0.6, 0.0, 0.3], np.zeros(3), R0))
     assert np.allclose(a.linear, b.linear) and np.allclose(a.angular, b.angular)
+
+
+# ---------------------------------------------------------------------- relative speed cap
+@pytest.mark.parametrize("value", [0.0, -0.05, float("nan"), float("inf"), -float("inf")])
+def test_a_bad_relative_speed_raises(value):
+    with pytest.raises(ValueError, match="relative_speed must be a finite speed > 0 m/s"):
+        Target([0.5, 0.0, 0.3], np.zeros(3), relative_speed=value)
+
+
+def test_relative_speed_is_stored_as_a_float():
+    assert Target([0.5, 0.0, 0.3], np.zeros(3), relative_speed=np.float32(0.05)).relative_speed == \
+        pytest.approx(0.05)
+    assert type(Target([0.5, 0.0, 0.3], np.zeros(3), relative_speed=1).relative_speed) is float
+    assert Target([0.5, 0.0, 0.3], np.zeros(3)).relative_speed is None
+
+
+# a target 0.3 m ahead of the EE (0.24 m along x, 0.18 m along y) moving at 0.1 m/s along x; the box is large
+# enough for the 10 s the slow approach takes
+CHASE_WS = (np.array([-0.5, -0.5, 0.05]), np.array([2.0, 0.5, 0.7]))
+CHASE_V = np.array([0.1, 0.0, 0.0])
+CHASE_P0 = np.array([0.0, -0.09, 0.3])
+CHASE_T0 = CHASE_P0 + np.array([0.24, 0.18, 0.0])
+REL = 0.05
+
+
+def _chase(name: str, relative_speed: float | None, steps: int = 240, start_moving: bool = True):
+    ctrl = CONTROLLERS.make(name, {}, dt=DT, vmax=VMAX, wmax=WMAX, workspace=CHASE_WS)
+    if start_moving:
+        ctrl.reset(velocity=CHASE_V)  # the EE already moves with the target: a slow final approach
+
+    def target(k):
+        return Target(CHASE_T0 + CHASE_V * k * DT, CHASE_V, R0, relative_speed=relative_speed)
+
+    P, _, C = run(ctrl, CHASE_P0, R0, target, steps)
+    rel = np.array([c.linear for c in C]) - CHASE_V
+    truth = CHASE_T0 + CHASE_V * (np.arange(steps)[:, None] + 1) * DT  # the target when each step ends
+    err = np.linalg.norm(P - truth, axis=1)
+    return rel, err, C
+
+
+def test_ruckig_caps_the_speed_relative_to_the_target_per_axis():
+    rel, err, C = _chase("ruckig", REL)
+    assert all(c.status.mode == "ruckig" for c in C)
+    assert np.abs(rel).max() <= REL + 1e-6  # per axis, every step
+    assert np.linalg.norm(rel, axis=1).max() > REL * 1.05  # per axis, not on the norm: x and y together exceed it
+    assert np.abs(rel[:, 0]).max() == pytest.approx(REL, abs=1e-4)  # x (the longer leg) cruises at the cap
+    assert err[0] > 0.25 and err[-40:].max() < 0.005  # and still lands on the moving target
+    # closing the 0.24 m along x at <= 0.05 m/s to within 5 mm takes at least 4.7 s: nothing arrives earlier
+    assert err[: round((0.24 - 0.005) / REL / DT) - 1].min() > 0.005
+    # without the cap the intercept is much faster
+    free, ferr, _ = _chase("ruckig", None)
+    assert np.abs(free).max() > 2 * REL
+    assert np.argmax(ferr < 0.005) < np.argmax(err < 0.005) / 2
+
+
+def test_ruckig_from_rest_brings_the_relative_speed_under_the_cap():
+    """Starting at rest the EE is 0.1 m/s slower than the target (over the cap): it comes under the cap, jerk
+    limited, and then stays there."""
+    rel, err, C = _chase("ruckig", REL, start_moving=False)
+    assert all(c.status.mode == "ruckig" for c in C)
+    assert np.abs(rel[0]).max() > REL
+    under = np.abs(rel).max(axis=1) <= REL + 1e-6
+    k = int(np.argmax(under))
+    assert 0 < k < 20 and under[k:].all()
+    assert err[-40:].max() < 0.005
+
+
+def test_p_caps_the_norm_of_the_speed_relative_to_the_target():
+    for start_moving in (True, False):  # stateless: the cap holds from the first step
+        rel, err, C = _chase("p", REL, start_moving=start_moving)
+        assert all(c.status.mode == "p" for c in C)
+        assert np.linalg.norm(rel, axis=1).max() <= REL + 1e-9
+        assert np.linalg.norm(rel[0]) == pytest.approx(REL)  # far from the target it closes at the cap
+        assert err[-40:].max() < 0.005
+    free, ferr, _ = _chase("p", None)
+    assert np.linalg.norm(free, axis=1).max() > 2 * REL
+    assert np.argmax(ferr < 0.005) < np.argmax(err < 0.005) / 2

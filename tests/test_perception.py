@@ -9,7 +9,15 @@ import pytest
 from dyngrasp.geometry import RGBDFrame
 from dyngrasp.grasps import GraspSet
 from dyngrasp.panda import STATE_SIZE, RobotState, robot_spheres
-from dyngrasp.perception import Blob, MaskOptions, Perceiver, SceneLayout, workspace_mask, world_points
+from dyngrasp.perception import (
+    Blob,
+    ClearanceOptions,
+    MaskOptions,
+    Perceiver,
+    SceneLayout,
+    workspace_mask,
+    world_points,
+)
 from dyngrasp.pointcloud import rays
 
 H, W = 120, 160
@@ -318,3 +326,148 @@ def test_bad_perceiver_input_raises(frame):
         p.perceive(frame, _state(), region=np.ones((H // 2, W), bool))
     with pytest.raises(ValueError, match="camera-frame grasps, got frame 'world'"):
         Perceiver(FakeDetector("world"), LAYOUT).perceive(frame, _state())
+
+
+# ---------------------------------------------------------------------- clearance test
+# a flat obstacle patch (a shelf, a giver's palm: anything above the support) hangs 0.18 m above grasp A's
+# fingertips: clear of the hand at the grasp (its body ends 0.138 m behind the tips) but inside the approach
+# corridor (the hand 0.06 and 0.10 m further back); grasp B, elsewhere, has nothing above it
+PATCH = (np.array([0.38, -0.12]), np.array([0.46, -0.04]), SUPPORT + 0.20)  # (x, y) lo, hi, height (world m)
+GRASP_A = np.array([0.42, -0.08, SUPPORT + 0.02])
+GRASP_B = np.array([0.60, 0.10, SUPPORT + 0.02])
+DOWN = np.array([[0.0, 0.0, 1.0], [0.0, 1.0, 0.0], [-1.0, 0.0, 0.0]])  # approach -z, closing +y (world)
+
+
+def _render_patch(patch=PATCH, stamp: float = 2.5) -> RGBDFrame:
+    """Depth of the plane z = SUPPORT and a horizontal ``patch`` ((x, y) lo, hi, height) above it (nothing else)."""
+    D = rays(K, (H, W)) @ T_WC[:3, :3].T
+    o = T_WC[:3, 3]
+    (lo, hi, z) = patch
+    t = (SUPPORT - o[2]) / D[..., 2]
+    tp = (z - o[2]) / D[..., 2]
+    hit = o[:2] + tp[..., None] * D[..., :2]
+    on = (tp > 0) & (hit >= lo).all(-1) & (hit <= hi).all(-1)
+    depth = np.where(on, tp, np.where(t > 0, t, 0.0)).astype(np.float32)
+    return RGBDFrame(np.zeros((H, W, 3), np.uint8), depth, K, T_WC, stamp)
+
+
+class TwoGraspDetector:
+    """Grasps A (under the patch, score ``score_a``) and B (clear, 0.5), top-down, in the camera frame."""
+
+    def __init__(self, score_a: float = 0.9) -> None:
+        self.score_a = score_a
+
+    def detect(self, frame: RGBDFrame, mask: np.ndarray | None = None) -> GraspSet:
+        T_cw = np.linalg.inv(frame.T_world_cam)
+        t = np.stack([GRASP_A, GRASP_B]) @ T_cw[:3, :3].T + T_cw[:3, 3]
+        R = np.stack([T_cw[:3, :3] @ DOWN] * 2)
+        return GraspSet(t, R, [0.05, 0.05], [0.0, 0.0], [self.score_a, 0.5], [1, 2])
+
+
+@pytest.fixture(scope="module")
+def patch_frame() -> RGBDFrame:
+    return _render_patch()
+
+
+def test_the_patch_scene_sees_the_patch_in_the_workspace(patch_frame):
+    P = _points(patch_frame)
+    lo, hi, z = PATCH
+    on = (np.abs(P[..., 2] - z) < 1e-6) & (P[..., :2] >= lo).all(-1) & (P[..., :2] <= hi).all(-1)
+    assert on.sum() > 200 and _in_box(P[on], *WORKSPACE).all()
+    assert (on | _on_support(P)).all()  # nothing else
+    # the patch is above the grasp A only: farther than the hand reaches from B
+    assert np.abs(P[on][:, :2] - GRASP_B[:2]).min(0)[0] > 0.1
+
+
+@pytest.mark.parametrize("kwargs, match", [
+    ({"corridor": ()}, "corridor must be offsets >= 0"),
+    ({"corridor": (0.0, -0.03)}, "corridor must be offsets >= 0"),
+    ({"corridor": (0.0, float("nan"))}, "corridor must be offsets >= 0"),
+    ({"corridor": (float("inf"),)}, "corridor must be offsets >= 0"),
+    ({"voxel": 0.0}, r"voxel must be in \[0.001, 0.05\] m"),
+    ({"voxel": 0.2}, r"voxel must be in \[0.001, 0.05\] m"),
+    ({"voxel": float("nan")}, r"voxel must be in \[0.001, 0.05\] m"),
+    ({"max_tested": 0}, "max_tested must be an int >= 1"),
+    ({"max_tested": 2.5}, "max_tested must be an int >= 1"),
+    ({"max_tested": True}, "max_tested must be an int >= 1"),
+])
+def test_bad_clearance_options_raise(kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        ClearanceOptions(**kwargs)
+
+
+def test_clearance_options_are_normalised():
+    c = ClearanceOptions(corridor=[0, 0.05])
+    assert c.corridor == (0.0, 0.05) and all(isinstance(x, float) for x in c.corridor)
+    assert ClearanceOptions().corridor == (0.0, 0.03, 0.06, 0.10)
+    with pytest.raises(TypeError, match="clearance must be ClearanceOptions or None"):
+        Perceiver(FakeDetector(), LAYOUT, clearance={"margin": 0.01})
+
+
+@pytest.mark.parametrize("margin", [-0.01, float("nan"), 0.5])
+def test_bad_clearance_margin_raises(margin):
+    with pytest.raises(ValueError, match="margin"):
+        ClearanceOptions(margin=margin)
+
+
+def test_clearance_drops_the_grasp_whose_approach_corridor_holds_observed_points(patch_frame):
+    perceiver = Perceiver(TwoGraspDetector(), LAYOUT, MaskOptions(mode="workspace"), clearance=ClearanceOptions())
+    p = perceiver.perceive(patch_frame, _state())
+    assert p.detected and perceiver.rejected == 1
+    assert len(p.grasps) == 1 and p.grasps.frame == "world"
+    np.testing.assert_allclose(p.grasps.translations[0], GRASP_B, atol=1e-9)
+    (c,) = p.candidates
+    assert c.object_id == 2 and c.stamp == 2.5 and c.score == 0.5
+    np.testing.assert_allclose(c.rotation, DOWN, atol=1e-9)
+    perceiver.perceive(patch_frame, _state())
+    assert perceiver.rejected == 2  # counted over the Perceiver's life
+    # without the test both are kept, best first
+    plain = Perceiver(TwoGraspDetector(), LAYOUT, MaskOptions(mode="workspace"))
+    q = plain.perceive(patch_frame, _state())
+    assert len(q.grasps) == 2 and plain.rejected == 0
+    np.testing.assert_allclose(q.grasps.translations, [GRASP_A, GRASP_B], atol=1e-9)
+    assert [c.object_id for c in q.candidates] == [1, 2]
+
+
+def test_clearance_without_the_corridor_keeps_a_grasp_clear_at_its_pose(patch_frame):
+    """The patch is 0.18 m behind A's fingertips: the hand at the grasp (to 0.138 m) misses it, the hand 0.06 or
+    0.10 m further back along the approach does not."""
+    for corridor, kept in [((0.0,), [1, 2]), ((0.0, 0.03), [1, 2]), ((0.06,), [2]), ((0.10,), [2])]:
+        perceiver = Perceiver(TwoGraspDetector(), LAYOUT, clearance=ClearanceOptions(corridor=corridor))
+        p = perceiver.perceive(patch_frame, _state())
+        assert [c.object_id for c in p.candidates] == kept, corridor
+        assert perceiver.rejected == 2 - len(kept)
+
+
+def test_clearance_drops_a_grasp_whose_open_hand_holds_observed_points():
+    """A patch 3 cm above A's fingertips lies across the fully opened fingers (and the margin beside them)."""
+    frame = _render_patch((np.array([0.36, -0.18]), np.array([0.48, 0.02]), GRASP_A[2] + 0.03))
+    perceiver = Perceiver(TwoGraspDetector(), LAYOUT, clearance=ClearanceOptions(corridor=(0.0,)))
+    assert [c.object_id for c in perceiver.perceive(frame, _state()).candidates] == [2]
+    assert perceiver.rejected == 1
+
+
+def test_clearance_tests_only_the_best_scored_grasps(patch_frame):
+    # A is best: only it is tested (and dropped), B is not kept either
+    perceiver = Perceiver(TwoGraspDetector(0.9), LAYOUT, clearance=ClearanceOptions(max_tested=1))
+    p = perceiver.perceive(patch_frame, _state())
+    assert len(p.grasps) == 0 and p.candidates == () and perceiver.rejected == 1
+    # B is best: it alone is tested and kept
+    perceiver = Perceiver(TwoGraspDetector(0.1), LAYOUT, clearance=ClearanceOptions(max_tested=1))
+    p = perceiver.perceive(patch_frame, _state())
+    assert [c.object_id for c in p.candidates] == [2] and perceiver.rejected == 0
+
+
+def test_clearance_ignores_the_support_and_the_robot():
+    """The support (below the foreground height) never blocks a grasp; a ball where the hand is blocks B's
+    corridor as an object would, but not when it is the robot's own hand (those points are not obstacles)."""
+    box_scene = _render(stamp=2.5)  # support + the box, which is far from A and B
+    perceiver = Perceiver(TwoGraspDetector(), LAYOUT, clearance=ClearanceOptions())
+    assert [c.object_id for c in perceiver.perceive(box_scene, _state()).candidates] == [1, 2]
+    assert perceiver.rejected == 0
+    with_ball = _render(_hand_centre(), stamp=2.5)  # the ball above B, in its approach corridor
+    perceiver = Perceiver(TwoGraspDetector(), LAYOUT, clearance=ClearanceOptions())
+    assert [c.object_id for c in perceiver.perceive(with_ball, _state(Q_AWAY)).candidates] == [1]
+    assert perceiver.rejected == 1
+    assert [c.object_id for c in perceiver.perceive(with_ball, _state(Q_OVER)).candidates] == [1, 2]
+    assert perceiver.rejected == 1

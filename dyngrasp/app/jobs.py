@@ -32,7 +32,7 @@ __all__ = ["EpisodeJob", "run_episode", "make_env", "check_env_id", "JobError", 
 MAX_VIDEO_FRAMES = 600
 CLUTTER_KEYS = ("attempts", "successful_attempts", "num_objects", "remaining", "knocked_off_count")
 #: the stages of a policy's ``diagnostics()["stage_ms"]``, in the order they are reported
-STAGES = ("detect", "track", "select", "control", "cycle")
+STAGES = ("detect", "track", "select", "control", "cycle", "detect_cycle")
 
 
 class JobError(ValueError):
