@@ -1,6 +1,6 @@
 """Accuracy of the grasp tracker on synthetic motions: raw detections vs ``KalmanGraspTracker`` variants.
 
-    .venv/bin/python benchmarks/tracker_accuracy.py [--episodes 10] [--hz 15]
+    .venv/bin/python benchmarks/tracker_accuracy.py [--episodes 10] [--hz 15] [--noise 0.003]
 
 One grasp per episode moves along a known trajectory (world frame, m, s); each frame (``hz`` with +-10 % jitter
 of the interval, so dt varies) reports it with 3 mm position noise per axis, 3 deg rotation noise and a random
@@ -82,8 +82,9 @@ MOTIONS: dict[str, Motion] = {"constant": constant, "stop-and-go": stop_and_go, 
                               "handover": handover}
 
 
-def episode(motion: Motion, rng: np.random.Generator, hz: float):
-    """Frames of one episode: list of (t, true position, true velocity, candidates, outlier flag)."""
+def episode(motion: Motion, rng: np.random.Generator, hz: float, noise: float = NOISE):
+    """Frames of one episode: list of (t, true position, true velocity, candidates, outlier flag); ``noise``: m
+    per axis."""
     frames, t, dropout = [], 0.0, 0
     while t <= DURATION:
         p, v, R = motion(t)
@@ -96,7 +97,7 @@ def episode(motion: Motion, rng: np.random.Generator, hz: float):
             rot = Rotation.from_rotvec(rng.normal(0, np.deg2rad(ROT_NOISE_DEG), 3)).as_matrix() @ R
             if rng.random() < 0.5:
                 rot = rot * np.array([1.0, -1.0, -1.0])
-            z = p + rng.normal(0, NOISE, 3)
+            z = p + rng.normal(0, noise, 3)
             if rng.random() < OUTLIER_RATE:
                 d = rng.normal(size=3)
                 z = p + d / np.linalg.norm(d) * rng.uniform(0.10, 0.30)
@@ -145,18 +146,23 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--episodes", type=int, default=10)
     ap.add_argument("--hz", type=float, default=15.0)
+    ap.add_argument("--noise", type=float, default=NOISE, help="m per axis of the detections (default 3 mm)")
     args = ap.parse_args()
+    from policies.closed_loop import TRACKER_DEFAULTS
+
+    noise = args.noise
     methods = [("raw", None), ("raw inliers", None),
-               ("kalman cv", TrackerOptions(models=("cv",), measurement_noise=NOISE)),
-               ("kalman cv+hold", TrackerOptions(models=("cv", "hold"), measurement_noise=NOISE)),
-               ("kalman imm", TrackerOptions(measurement_noise=NOISE))]
+               ("kalman cv", TrackerOptions(models=("cv",), measurement_noise=noise)),
+               ("kalman cv+hold", TrackerOptions(models=("cv", "hold"), measurement_noise=noise)),
+               ("kalman imm", TrackerOptions(measurement_noise=noise)),
+               ("closed loop's", TrackerOptions(**TRACKER_DEFAULTS))]  # cv + maneuver, 10 mm: RNGNet's scatter
     t0 = time.perf_counter()
     print(f"{args.episodes} episodes x {DURATION:.0f} s per motion at {args.hz:g} Hz (+-10 % jitter); noise "
-          f"{NOISE * 1e3:.0f} mm, {OUTLIER_RATE:.0%} outliers, dropouts; RMSE over frames with an estimate")
+          f"{noise * 1e3:.0f} mm, {OUTLIER_RATE:.0%} outliers, dropouts; RMSE over frames with an estimate")
     print(f"{'motion':<12} {'method':<15} {'pos RMSE mm':>11} {'vel RMSE mm/s':>13} {'coverage':>8} "
           f"{'id switches':>11}")
     for m, (name, motion) in enumerate(MOTIONS.items()):
-        eps = [episode(motion, np.random.default_rng([7, m, i]), args.hz) for i in range(args.episodes)]
+        eps = [episode(motion, np.random.default_rng([7, m, i]), args.hz, noise) for i in range(args.episodes)]
         total = sum(len(f) for f in eps)
         for label, opts in methods:
             pe, ve, n, sw = [], [], 0, 0

@@ -29,13 +29,16 @@ the controller (:data:`dyngrasp.control.CONTROLLERS`, default ``ruckig``) interc
 pose *and velocity*.
 
 **Grasp phases** (``loop="staged"``): ``search`` (wait at :data:`HOME`), ``approach`` (intercept the pre-grasp
-:data:`~policies.options.PREGRASP_HEIGHT` back along the approach), ``descend`` once there, the track steady and
-the orientation within 0.15 rad (come down along the approach through a funnel, the farther off the line the
-higher, while still tracking; no more detections within ``lock_dist`` of the grasp), ``close``, ``lift`` 0.16 m
-and hold; an empty close, a drop, a stall or a lost target reports a failure to the selector (retries avoid it),
-backs off and searches again. ``loop="algorithm1"`` is the paper's Algorithm 1: drive toward the best grasp
-until within ``min_dis``, then move to it and close, with no pre-grasp, funnel or steadiness test (the tracker,
-selector and controller default to ``none``, ``greedy`` and ``p``; each can be switched for the ablation).
+:data:`~policies.options.PREGRASP_HEIGHT` back along the approach), ``descend`` once there with the target's
+velocity estimate steady over :data:`STEADY_WINDOW` and its filter converged (:data:`DESCEND_VELOCITY_STD`) and the
+hand within :data:`DESCEND_ROTATION` of the grasp's orientation (come down along the approach through a funnel, the
+farther off the line the higher, at most ``DESCEND_SPEED`` relative to the target; no detections within
+``lock_dist`` of the grasp, by default the whole descent: they would see the hand, so the descent follows the
+prediction), ``close``, ``lift`` 0.16 m and hold; an empty close, a drop, a stall or a lost target reports a
+failure to the selector (retries avoid it), backs off and searches again. ``loop="algorithm1"`` is the paper's
+Algorithm 1: drive toward the best grasp until within ``min_dis``, then move to it and close, with no pre-grasp,
+funnel or steadiness test (the tracker, selector and controller default to ``none``, ``greedy`` and ``p``; each can
+be switched for the ablation).
 
 Conventions: world frame (z up, the robot base at the origin), metres, seconds, radians. A grasp is in
 graspnetAPI's frame (x = approach, y = closing; fingertips at ``position + depth x``); the EE target sits

@@ -1,0 +1,58 @@
+"""Markdown tables of the closed-loop suite's results (benchmarks/closed_loop_suite.sh), read from its JSON files.
+
+    .venv/bin/python benchmarks/closed_loop_table.py [docs/benchmarks/data]
+
+One row per bench result: success with the 95 % Wilson interval, median time to grasp, the failure breakdown, the
+target track's median position / velocity RMSE against the true grasp point, and the per-cycle compute times
+(p50 / p95 ms of the detector and of whole cycles that ran it). Sweeps get one row per value.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+
+def _pct(r: dict) -> str:
+    lo, hi = r["ci95"]
+    return f"{r['successes']}/{r['episodes']} = {100 * r['success_rate']:.1f} % [{100 * lo:.1f}, {100 * hi:.1f}]"
+
+
+def _row(name: str, r: dict) -> str:
+    t = r["time_to_grasp_s"]["median"]
+    fails = ", ".join(f"{k.replace('_', ' ')} {v}" for k, v in r["failures"].items()) or "none"
+    tr = r.get("tracking") or {}
+    pos, vel = tr.get("position_rmse_m"), tr.get("velocity_rmse_mps")
+    track = "n/a" if pos is None else f"{1000 * pos:.1f} mm / {vel:.3f} m/s"
+    cm = r.get("compute_ms") or {}
+    det, cyc = cm.get("detect") or {}, cm.get("detect_cycle") or {}
+    comp = "n/a" if det.get("p50") is None else f"{det['p50']:.1f} / {det['p95']:.1f}"
+    if cyc.get("p50") is not None:
+        comp += f"; cycle {cyc['p50']:.1f} / {cyc['p95']:.1f}"
+    extra = ""
+    if "attempts" in r:
+        rate = 100 * (r["attempt_success_rate"] or 0)
+        extra = (f"; attempts {r['successful_attempts']}/{r['attempts']} = {rate:.1f} %"
+                 f", cleared {100 * r['clearance_rate']:.1f} %")
+    med = "n/a" if t is None else f"{t:.2f} s"
+    return f"| {name} | {_pct(r)}{extra} | {med} | {fails} | {track} | {comp} |"
+
+
+def main(folder: str = "docs/benchmarks/data") -> int:
+    print("| run | success (95 % Wilson) | median time to grasp | failures | tracking RMSE pos / vel "
+          "| detect ms p50 / p95 |")
+    print("|---|---|---|---|---|---|")
+    for p in sorted(Path(folder).glob("*.json")):
+        r = json.loads(p.read_text())
+        if "rows" in r or isinstance(r, list):  # a sweep
+            rows = r["rows"] if isinstance(r, dict) else r
+            for row in rows:
+                print(_row(f"{p.stem} {row['value']}", row))
+        elif "successes" in r:
+            print(_row(p.stem, r))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main(*sys.argv[1:]))
