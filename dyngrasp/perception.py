@@ -235,14 +235,16 @@ def _frame(frame: RGBDFrame) -> RGBDFrame:
 
 def workspace_mask(frame: RGBDFrame, layout: SceneLayout, robot_q: np.ndarray, gripper_width: float,
                    options: MaskOptions, centre: np.ndarray | None = None, *, region: np.ndarray | None = None,
-                   pixel_rays: np.ndarray | None = None) -> tuple[np.ndarray, Blob | None]:
+                   pixel_rays: np.ndarray | None = None, points: np.ndarray | None = None
+                   ) -> tuple[np.ndarray, Blob | None]:
     """The workspace mask (H, W bool) of ``frame`` and the blob near ``centre`` (see the module docstring).
 
     ``robot_q``: the 7 joint positions (rad) and ``gripper_width`` the opening (m) the robot's spheres are placed
     at; ``centre``: (3,) world point (m; its height is ignored) to restrict the mask to, or None; ``region``: (H,
     W) bool, only pixels inside it (an instance segmentation, a region of interest), or None; ``pixel_rays``:
-    ``rays(frame.K, frame.depth.shape)`` when the caller caches it. Bad input raises ``ValueError`` (``TypeError``
-    for an argument of the wrong kind)."""
+    ``rays(frame.K, frame.depth.shape)`` when the caller caches it; ``points``: :func:`world_points` of ``frame``
+    when the caller already has them (one set per frame serves several masks). Bad input raises ``ValueError``
+    (``TypeError`` for an argument of the wrong kind)."""
     frame = _frame(frame)
     if not isinstance(layout, SceneLayout):
         raise TypeError(f"layout must be a SceneLayout, got {type(layout).__name__}")
@@ -259,7 +261,12 @@ def workspace_mask(frame: RGBDFrame, layout: SceneLayout, robot_q: np.ndarray, g
         if region.shape != frame.depth.shape or region.dtype != bool:
             raise ValueError(f"region must be a bool mask of the depth image's shape {frame.depth.shape}, got "
                              f"{region.dtype} {region.shape}")
-    P = world_points(frame, pixel_rays)
+    if points is None:
+        P = world_points(frame, pixel_rays)
+    else:
+        P = np.asarray(points)
+        if P.shape != (*frame.depth.shape, 3):
+            raise ValueError(f"points must be the frame's world points, shape {(*frame.depth.shape, 3)}, got {P.shape}")
     lo, hi = layout.workspace
     support = layout.support_height
     m = (frame.depth > 0) & (P >= lo).all(-1) & (P <= hi).all(-1)
@@ -320,15 +327,15 @@ class Perceiver:
         return self._rays[1]
 
     def mask(self, frame: RGBDFrame, robot_state: RobotState, centre: np.ndarray | None = None,
-             region: np.ndarray | None = None) -> tuple[np.ndarray, Blob | None]:
+             region: np.ndarray | None = None, points: np.ndarray | None = None) -> tuple[np.ndarray, Blob | None]:
         """:func:`workspace_mask` of ``frame`` with the robot at ``robot_state`` (its ``q`` and ``width``)."""
         if not isinstance(robot_state, RobotState):
             raise TypeError(f"robot_state must be a dyngrasp.panda.RobotState, got {type(robot_state).__name__}")
         frame = _frame(frame)
         return workspace_mask(frame, self.layout, robot_state.q, robot_state.width, self.options, centre,
-                              region=region, pixel_rays=self.pixel_rays(frame))
+                              region=region, pixel_rays=self.pixel_rays(frame), points=points)
 
-    def _clear(self, grasps: GraspSet, frame: RGBDFrame, robot_state: RobotState) -> GraspSet:
+    def _clear(self, grasps: GraspSet, frame: RGBDFrame, robot_state: RobotState, P: np.ndarray) -> GraspSet:
         """The best ``max_tested`` grasps whose hand and approach corridor hold no observed point."""
         from .panda import MAX_OPENING
         from .panda_hand import panda_box_test
@@ -338,9 +345,8 @@ class Perceiver:
         g = grasps.sorted()[: c.max_tested]
         opts = MaskOptions(mode="foreground", fg_height=self.options.fg_height, link_radius=self.options.link_radius,
                            hand_radius=self.options.hand_radius, finger_radius=self.options.finger_radius)
-        m, _ = workspace_mask(frame, self.layout, robot_state.q, robot_state.width, opts,
-                              pixel_rays=self.pixel_rays(frame))
-        pts = world_points(frame, self.pixel_rays(frame))[m]
+        m, _ = workspace_mask(frame, self.layout, robot_state.q, robot_state.width, opts, points=P)
+        pts = P[m]
         if not len(pts):
             return g
         pts = voxel_filter(pts, c.voxel)
@@ -361,7 +367,9 @@ class Perceiver:
         returns something other than a camera-frame ``GraspSet`` raise."""
         if isinstance(min_pixels, bool) or not isinstance(min_pixels, (int, np.integer)) or min_pixels < 0:
             raise ValueError(f"min_pixels must be an integer >= 0, got {min_pixels!r}")
-        m, blob = self.mask(frame, robot_state, centre, region)
+        frame = _frame(frame)
+        P = world_points(frame, self.pixel_rays(frame))  # one set of world points for both masks of the frame
+        m, blob = self.mask(frame, robot_state, centre, region, points=P)
         stamp = float(frame.stamp)
         detected = bool(m.sum() >= min_pixels)
         grasps = GraspSet.empty("world")
@@ -374,5 +382,5 @@ class Perceiver:
             if len(g):
                 grasps = g.transformed(frame.T_world_cam, "world")
             if len(grasps) and self.clearance is not None:
-                grasps = self._clear(grasps, frame, robot_state)
+                grasps = self._clear(grasps, frame, robot_state, P)
         return Perception(grasps, tuple(candidates_from_grasps(grasps, stamp)), m, blob, stamp, detected)

@@ -160,6 +160,10 @@ class OraclePerceiver:
         return _Plan(list(found), Rotation.from_quat(np.asarray(o["quaternion"], float)), self._ids[o["name"]],
                      _pose(o))
 
+    def name_of(self, object_id: int) -> str | None:
+        """The name of the object a candidate's ``object_id`` refers to (None: unknown, e.g. a false positive)."""
+        return next((name for name, i in self._ids.items() if i == object_id), None)
+
     def report_failure(self, object_name: str | None, position: np.ndarray) -> None:
         """A grasp near ``position`` (world, m) on ``object_name`` failed: its next plan avoids that grasp."""
         if object_name is None or object_name not in self._plans:

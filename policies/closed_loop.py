@@ -541,16 +541,9 @@ class ClosedLoopPolicy:
             p, v, _, _ = self.hold
             self.selector.report_failure(p if where is None else where, self.t, v)
             if self.oracle is not None:
-                name = getattr(self.target_track, "object_id", -1)
-                self.oracle.report_failure(self._oracle_name(name), p)
+                self.oracle.report_failure(self.oracle.name_of(getattr(self.target_track, "object_id", -1)), p)
         self.target = self.hold = None
         return self._retreat_start(ee, R_ee)
-
-    def _oracle_name(self, object_id: int) -> str | None:
-        for name, i in self.oracle._ids.items():
-            if i == object_id:
-                return name
-        return None
 
     def _retreat_start(self, ee, R_ee) -> np.ndarray:
         self.twin_lock, self.togo = None, math.inf
