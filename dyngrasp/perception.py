@@ -28,12 +28,14 @@ the world frame, as a ``GraspSet`` and as :class:`~dyngrasp.tracking.Candidate` 
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, field, fields
 from typing import Literal, NamedTuple
 
 import numpy as np
 
+from .depth_filter import DenoiseOptions, filter_frame_depth
 from .detection.base import GraspDetector
 from .geometry import RGBDFrame
 from .grasps import GraspSet
@@ -223,6 +225,37 @@ def world_points(frame: RGBDFrame, pixel_rays: np.ndarray | None = None) -> np.n
     return pc @ T[:3, :3].T + T[:3, 3]
 
 
+def world_ray_planes(frame: RGBDFrame, pixel_rays: np.ndarray | None = None) -> np.ndarray:
+    """(3, H, W) float64: the world-frame direction of each pixel's ray scaled to unit depth (rotated
+    ``pixel_rays``), one contiguous plane per world axis, so that world coordinate k of a pixel with depth d is
+    ``planes[k] * d + T_world_cam[k, 3]``. Fixed for a fixed camera: cache it."""
+    R = frame.T_world_cam[:3, :3]
+    return np.ascontiguousarray(np.moveaxis(_pixel_rays(frame, pixel_rays) @ R.T, -1, 0))
+
+
+def _world_xyz(frame: RGBDFrame, planes: np.ndarray | None, pixel_rays: np.ndarray | None) -> list[np.ndarray]:
+    """The world X, Y, Z planes (H, W each, m) of ``frame``'s pixels (:func:`world_ray_planes`)."""
+    if planes is None:
+        planes = world_ray_planes(frame, pixel_rays)
+    elif planes.shape != (3, *frame.depth.shape):
+        raise ValueError(f"planes must be the frame's world_ray_planes, shape {(3, *frame.depth.shape)}, got "
+                         f"{planes.shape}")
+    t = frame.T_world_cam[:3, 3]
+    d = frame.depth.astype(np.float64)
+    return [planes[k] * d + t[k] for k in range(3)]
+
+
+def in_spheres(points: np.ndarray, centres: np.ndarray, radii: np.ndarray) -> np.ndarray:
+    """(N,) bool: which of ``points`` (N, 3, m) lie strictly inside any sphere (``centres`` (K, 3), ``radii`` (K,),
+    m). Squared distances by one matrix product, |p|^2 - 2 p.c + |c|^2."""
+    pts = np.asarray(points, float)
+    if not len(pts) or not len(centres):
+        return np.zeros(len(pts), bool)
+    d2 = np.einsum("ij,ij->i", pts, pts)[:, None] - 2.0 * (pts @ centres.T) + np.einsum("ij,ij->i", centres,
+                                                                                          centres)[None]
+    return (d2 < np.asarray(radii, float) ** 2).any(axis=1)
+
+
 def _frame(frame: RGBDFrame) -> RGBDFrame:
     if not isinstance(frame, RGBDFrame):
         raise TypeError(f"frame must be a dyngrasp.geometry.RGBDFrame, got {type(frame).__name__}")
@@ -235,21 +268,30 @@ def _frame(frame: RGBDFrame) -> RGBDFrame:
 
 def workspace_mask(frame: RGBDFrame, layout: SceneLayout, robot_q: np.ndarray, gripper_width: float,
                    options: MaskOptions, centre: np.ndarray | None = None, *, region: np.ndarray | None = None,
-                   pixel_rays: np.ndarray | None = None, points: np.ndarray | None = None
+                   pixel_rays: np.ndarray | None = None, planes: np.ndarray | None = None
                    ) -> tuple[np.ndarray, Blob | None]:
     """The workspace mask (H, W bool) of ``frame`` and the blob near ``centre`` (see the module docstring).
 
     ``robot_q``: the 7 joint positions (rad) and ``gripper_width`` the opening (m) the robot's spheres are placed
     at; ``centre``: (3,) world point (m; its height is ignored) to restrict the mask to, or None; ``region``: (H,
     W) bool, only pixels inside it (an instance segmentation, a region of interest), or None; ``pixel_rays``:
-    ``rays(frame.K, frame.depth.shape)`` when the caller caches it; ``points``: :func:`world_points` of ``frame``
-    when the caller already has them (one set per frame serves several masks). Bad input raises ``ValueError``
+    ``rays(frame.K, frame.depth.shape)`` when the caller caches it; ``planes``: :func:`world_ray_planes` of
+    ``frame`` when the caller caches them (a fixed camera's are fixed). Bad input raises ``ValueError``
     (``TypeError`` for an argument of the wrong kind)."""
     frame = _frame(frame)
     if not isinstance(layout, SceneLayout):
         raise TypeError(f"layout must be a SceneLayout, got {type(layout).__name__}")
     if not isinstance(options, MaskOptions):
         raise TypeError(f"options must be MaskOptions, got {type(options).__name__}")
+    q, width, centre, region = _mask_inputs(frame, robot_q, gripper_width, centre, region)
+    m, blob, _ = _mask_xyz(frame.depth, _world_xyz(frame, planes, pixel_rays), layout, q, width, options, centre,
+                           region)
+    return m, blob
+
+
+def _mask_inputs(frame: RGBDFrame, robot_q: np.ndarray, gripper_width: float, centre: np.ndarray | None,
+                 region: np.ndarray | None) -> tuple[np.ndarray, float, np.ndarray | None, np.ndarray | None]:
+    """The checked (q, width, centre, region) of a mask of ``frame`` (see :func:`workspace_mask`)."""
     q = finite_vector(robot_q, 7, "robot_q (rad)")
     width = float(gripper_width)
     if not math.isfinite(width) or width < 0:
@@ -261,37 +303,43 @@ def workspace_mask(frame: RGBDFrame, layout: SceneLayout, robot_q: np.ndarray, g
         if region.shape != frame.depth.shape or region.dtype != bool:
             raise ValueError(f"region must be a bool mask of the depth image's shape {frame.depth.shape}, got "
                              f"{region.dtype} {region.shape}")
-    if points is None:
-        P = world_points(frame, pixel_rays)
-    else:
-        P = np.asarray(points)
-        if P.shape != (*frame.depth.shape, 3):
-            raise ValueError(f"points must be the frame's world points, shape {(*frame.depth.shape, 3)}, got {P.shape}")
+    return q, width, centre, region
+
+
+def _mask_xyz(depth: np.ndarray, xyz: list[np.ndarray], layout: SceneLayout, q: np.ndarray, width: float,
+              options: MaskOptions, centre: np.ndarray | None, region: np.ndarray | None,
+              box: tuple[np.ndarray, np.ndarray] | None = None) -> tuple[np.ndarray, Blob | None, np.ndarray]:
+    """:func:`workspace_mask` on checked input, from the world X, Y, Z planes ``xyz`` of the pixels, inside the
+    world box ``box`` (lo, hi) too when given; also the (N, 3) world points of the kept pixels."""
+    X, Y, Z = xyz
     lo, hi = layout.workspace
+    if box is not None:
+        lo, hi = np.maximum(lo, box[0]), np.minimum(hi, box[1])
     support = layout.support_height
-    m = (frame.depth > 0) & (P >= lo).all(-1) & (P <= hi).all(-1)
+    m = depth > 0
+    for k, c in enumerate((X, Y, Z)):  # one axis at a time: far faster than (P >= lo).all(-1) on (H, W, 3)
+        m &= c >= lo[k]
+        m &= c <= hi[k]
     if region is not None:
         m &= region
     if support is not None and options.mode == "foreground":
-        m &= P[..., 2] > support + options.fg_height
+        m &= Z > support + options.fg_height
     if centre is not None:
-        m &= np.linalg.norm(P[..., :2] - centre[:2], axis=-1) < options.track_radius
+        m &= (X - centre[0]) ** 2 + (Y - centre[1]) ** 2 < options.track_radius ** 2
     vv, uu = np.nonzero(m)
     blob = None
+    pts = np.zeros((0, 3))
     if len(vv):
         c, r = robot_spheres(q, width, link_radius=options.link_radius, hand_radius=options.hand_radius,
                              finger_radius=options.finger_radius)
-        pts = P[vv, uu]
-        inside = np.zeros(len(pts), bool)
-        for ci, ri in zip(c, r, strict=True):
-            inside |= np.einsum("ij,ij->i", pts - ci, pts - ci) < ri * ri
+        pts = np.stack([X[vv, uu], Y[vv, uu], Z[vv, uu]], axis=1)
+        inside = in_spheres(pts, c, r)
         m[vv[inside], uu[inside]] = False
         pts = pts[~inside]
-        if support is not None:
-            pts = pts[pts[:, 2] > support + options.fg_height]
-        if centre is not None and len(pts):  # the tracked object's visible points: centroid and count
-            blob = Blob(pts.mean(axis=0), len(pts))
-    return m, blob
+        above = pts if support is None else pts[pts[:, 2] > support + options.fg_height]
+        if centre is not None and len(above):  # the tracked object's visible points: centroid and count
+            blob = Blob(above.mean(axis=0), len(above))
+    return m, blob, pts
 
 
 class Perceiver:
@@ -302,7 +350,7 @@ class Perceiver:
     and image size, nothing else between frames."""
 
     def __init__(self, detector: GraspDetector, layout: SceneLayout, options: MaskOptions | None = None,
-                 clearance: ClearanceOptions | None = None) -> None:
+                 clearance: ClearanceOptions | None = None, denoise: DenoiseOptions | None = None) -> None:
         if not callable(getattr(detector, "detect", None)):
             raise TypeError(f"detector must have a detect(frame, mask) method, got {type(detector).__name__}")
         if not isinstance(layout, SceneLayout):
@@ -312,12 +360,18 @@ class Perceiver:
             raise TypeError(f"options must be MaskOptions, got {type(options).__name__}")
         if clearance is not None and not isinstance(clearance, ClearanceOptions):
             raise TypeError(f"clearance must be ClearanceOptions or None, got {type(clearance).__name__}")
+        if denoise is not None and not isinstance(denoise, DenoiseOptions):
+            raise TypeError(f"denoise must be DenoiseOptions or None, got {type(denoise).__name__}")
         self.detector = detector
         self.layout = layout
         self.options = options
         self.clearance = clearance
+        self.denoise = denoise
         self.rejected = 0  # grasps the clearance test dropped, over the Perceiver's life
+        self.denoised = 0  # frames filtered (depth_filter.denoise_depth) because their depth noise was high
+        self.depth_noise = 0.0  # m, the last frame's estimated depth noise (0.0 when denoise is None or never)
         self._rays: tuple[tuple, np.ndarray] | None = None  # ((shape, K bytes), rays)
+        self._planes: tuple[tuple, np.ndarray] | None = None  # ((shape, K bytes, R bytes), world ray planes)
 
     def pixel_rays(self, frame: RGBDFrame) -> np.ndarray:
         """``rays(frame.K, frame.depth.shape)``, cached for the last intrinsics and image size."""
@@ -326,50 +380,73 @@ class Perceiver:
             self._rays = (key, rays(frame.K, frame.depth.shape))
         return self._rays[1]
 
+    def world_planes(self, frame: RGBDFrame) -> np.ndarray:
+        """:func:`world_ray_planes` of ``frame``, cached for the last intrinsics, image size and camera rotation."""
+        key = (frame.depth.shape, frame.K.tobytes(), frame.T_world_cam[:3, :3].tobytes())
+        if self._planes is None or self._planes[0] != key:
+            self._planes = (key, world_ray_planes(frame, self.pixel_rays(frame)))
+        return self._planes[1]
+
     def mask(self, frame: RGBDFrame, robot_state: RobotState, centre: np.ndarray | None = None,
-             region: np.ndarray | None = None, points: np.ndarray | None = None) -> tuple[np.ndarray, Blob | None]:
+             region: np.ndarray | None = None) -> tuple[np.ndarray, Blob | None]:
         """:func:`workspace_mask` of ``frame`` with the robot at ``robot_state`` (its ``q`` and ``width``)."""
         if not isinstance(robot_state, RobotState):
             raise TypeError(f"robot_state must be a dyngrasp.panda.RobotState, got {type(robot_state).__name__}")
         frame = _frame(frame)
         return workspace_mask(frame, self.layout, robot_state.q, robot_state.width, self.options, centre,
-                              region=region, pixel_rays=self.pixel_rays(frame), points=points)
+                              region=region, planes=self.world_planes(frame))
 
-    def _clear(self, grasps: GraspSet, frame: RGBDFrame, robot_state: RobotState, P: np.ndarray) -> GraspSet:
+    def _clear(self, grasps: GraspSet, frame: RGBDFrame, robot_state: RobotState,
+               xyz: list[np.ndarray]) -> GraspSet:
         """The best ``max_tested`` grasps whose hand and approach corridor hold no observed point."""
         from .panda import MAX_OPENING
-        from .panda_hand import panda_box_test
+        from .panda_hand import PANDA_HAND, PANDA_HAND_HALF_WIDTH, panda_box_test
         from .pointcloud import voxel_filter
 
         c = self.clearance
         g = grasps.sorted()[: c.max_tested]
         opts = MaskOptions(mode="foreground", fg_height=self.options.fg_height, link_radius=self.options.link_radius,
                            hand_radius=self.options.hand_radius, finger_radius=self.options.finger_radius)
-        m, _ = workspace_mask(frame, self.layout, robot_state.q, robot_state.width, opts, points=P)
-        pts = P[m]
+        # only points the hand can reach: its boxes' farthest corner from the grasp point, plus the corridor and
+        # the margin, around the grasps' centres (an axis-aligned bound: it keeps every point the test could hit)
+        corner = math.sqrt((PANDA_HAND[-1][1] + float(g.depths.max())) ** 2 + PANDA_HAND_HALF_WIDTH ** 2
+                           + (PANDA_HAND[-1][2] / 2) ** 2)
+        reach = max(c.corridor) + c.margin + corner
+        box = (g.translations.min(axis=0) - reach, g.translations.max(axis=0) + reach)
+        _, _, pts = _mask_xyz(frame.depth, xyz, self.layout, robot_state.q, robot_state.width, opts, None, None, box)
         if not len(pts):
             return g
         pts = voxel_filter(pts, c.voxel)
         x, y = g.rotations[:, :, 0], g.rotations[:, :, 1]  # approach, closing axis
-        open_w = np.full(len(g), MAX_OPENING)
-        hit = np.zeros(len(g), bool)
-        for back in c.corridor:
-            for side in ((0.0, c.margin, -c.margin) if c.margin > 0 else (0.0,)):
-                hit |= panda_box_test(pts, g.translations - back * x + side * y, g.rotations, open_w, g.depths)
+        sides = (0.0, c.margin, -c.margin) if c.margin > 0 else (0.0,)
+        shifts = [(back, side) for back in c.corridor for side in sides]  # all tested in one batch
+        t = np.concatenate([g.translations - back * x + side * y for back, side in shifts])
+        n = len(shifts)
+        hit = panda_box_test(pts, t, np.tile(g.rotations, (n, 1, 1)), np.full(n * len(g), MAX_OPENING),
+                             np.tile(g.depths, n)).reshape(n, len(g)).any(axis=0)
         self.rejected += int(hit.sum())
         return g[np.nonzero(~hit)[0]]
 
     def perceive(self, frame: RGBDFrame, robot_state: RobotState, centre: np.ndarray | None = None,
                  min_pixels: int = 30, region: np.ndarray | None = None) -> Perception:
-        """Mask ``frame`` (within ``track_radius`` of ``centre``, world m, and inside ``region``, (H, W) bool, when
-        given), detect in the mask when it keeps at least ``min_pixels`` pixels, and return the grasps in the
-        world frame stamped with ``frame.stamp`` (s). Bad input (see :func:`workspace_mask`) and a detector that
-        returns something other than a camera-frame ``GraspSet`` raise."""
+        """Mask ``frame`` (its depth filtered first where ``denoise`` says so: :mod:`dyngrasp.depth_filter`)
+        within ``track_radius`` of ``centre`` (world m) and inside ``region`` ((H, W) bool) when given, detect in
+        the mask when it keeps at least ``min_pixels`` pixels, and return the grasps in the world frame stamped
+        with ``frame.stamp`` (s). Bad input (see :func:`workspace_mask`) and a detector that returns something
+        other than a camera-frame ``GraspSet`` raise."""
         if isinstance(min_pixels, bool) or not isinstance(min_pixels, (int, np.integer)) or min_pixels < 0:
             raise ValueError(f"min_pixels must be an integer >= 0, got {min_pixels!r}")
         frame = _frame(frame)
-        P = world_points(frame, self.pixel_rays(frame))  # one set of world points for both masks of the frame
-        m, blob = self.mask(frame, robot_state, centre, region, points=P)
+        if self.denoise is not None:
+            depth, self.depth_noise, filtered = filter_frame_depth(frame.depth, self.denoise)
+            if filtered:
+                self.denoised += 1
+                frame = dataclasses.replace(frame, depth=depth)
+        if not isinstance(robot_state, RobotState):
+            raise TypeError(f"robot_state must be a dyngrasp.panda.RobotState, got {type(robot_state).__name__}")
+        q, width, centre, region = _mask_inputs(frame, robot_state.q, robot_state.width, centre, region)
+        xyz = _world_xyz(frame, self.world_planes(frame), None)  # one set of world planes for both masks
+        m, blob, _ = _mask_xyz(frame.depth, xyz, self.layout, q, width, self.options, centre, region)
         stamp = float(frame.stamp)
         detected = bool(m.sum() >= min_pixels)
         grasps = GraspSet.empty("world")
@@ -382,5 +459,5 @@ class Perceiver:
             if len(g):
                 grasps = g.transformed(frame.T_world_cam, "world")
             if len(grasps) and self.clearance is not None:
-                grasps = self._clear(grasps, frame, robot_state, P)
+                grasps = self._clear(grasps, frame, robot_state, xyz)
         return Perception(grasps, tuple(candidates_from_grasps(grasps, stamp)), m, blob, stamp, detected)

@@ -55,6 +55,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from dyngrasp.control import CONTROLLERS, Target
+from dyngrasp.depth_filter import DenoiseOptions
 from dyngrasp.detection.registry import DETECTORS, detector_config, make_detector
 from dyngrasp.latency import LATENCIES, MissingReferenceError
 from dyngrasp.panda import RobotState
@@ -170,7 +171,7 @@ class ClosedLoopPolicy:
         self.mask_mode = o.mask if o.mask != "auto" else ("foreground" if o.detector == "rngnet" else "workspace")
         self.mask_options = MaskOptions(mode=self.mask_mode, fg_height=o.fg_height, track_radius=o.track_radius)
         self.perceiver = Perceiver(self.detector, self.layout, self.mask_options,
-                                   ClearanceOptions() if o.clearance_check else None)
+                                   ClearanceOptions() if o.clearance_check else None, DenoiseOptions(mode=o.denoise))
         self.extra_depth = o.extra_depth
 
     def _make_latency(self, o: ClosedLoopOptions) -> Any:
@@ -325,7 +326,10 @@ class ClosedLoopPolicy:
                 else:
                     centre = self._predict_point(stamp) if self.target is not None and self.hold is not None \
                         else None
+                    before = self.perceiver.denoised
                     res = self.perceiver.perceive(frame, robot, centre, min_pixels=30)
+                    if self.perceiver.denoised > before:
+                        self._count("denoised_frames")
                 wall = time.perf_counter() - t0
                 self.stage_ms["detect"].append(1000.0 * wall)
                 self.latency.complete(res, wall)

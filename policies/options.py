@@ -66,6 +66,9 @@ class ClosedLoopOptions:
     clearance_check: bool = field(default=True, metadata={"help": "rgbd tiers: drop grasps whose open hand or "
                                                           "approach corridor holds observed points "
                                                           "(dyngrasp.perception.ClearanceOptions)"})
+    denoise: Literal["auto", "never"] = field(default="auto", metadata={
+        "help": "rgbd tiers: filter the depth (median + bilateral) when its estimated noise is 1 mm or more "
+                "before the mask and the clearance test (auto), or never (dyngrasp.depth_filter)"})
     max_tilt_deg: float = _f(35.0, 0.0, 60.0, "deg: steepest approach tilt from straight down")
     oracle_max_tilt_deg: float = _f(20.0, 0.0, 60.0, "deg: the same for the oracle tiers' ground-truth grasps")
     max_width: float = _f(MAX_OPENING, 0.01, MAX_OPENING, "m")

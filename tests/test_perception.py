@@ -3,9 +3,12 @@ for the robot's hand) ray-cast analytically into the depth image of a tilted pin
 foreground / workspace modes, the workspace box, the radius around a centre and the robot's own pixels; the blob;
 ``perceive`` with a fake detector (world-frame candidates stamped with the capture time); bad input."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 
+from dyngrasp.depth_filter import DenoiseOptions
 from dyngrasp.geometry import RGBDFrame
 from dyngrasp.grasps import GraspSet
 from dyngrasp.panda import STATE_SIZE, RobotState, robot_spheres
@@ -15,8 +18,10 @@ from dyngrasp.perception import (
     MaskOptions,
     Perceiver,
     SceneLayout,
+    in_spheres,
     workspace_mask,
     world_points,
+    world_ray_planes,
 )
 from dyngrasp.pointcloud import rays
 
@@ -471,3 +476,75 @@ def test_clearance_ignores_the_support_and_the_robot():
     assert perceiver.rejected == 1
     assert [c.object_id for c in perceiver.perceive(with_ball, _state(Q_OVER)).candidates] == [1, 2]
     assert perceiver.rejected == 1
+
+
+def _mask_by_definition(frame: RGBDFrame, layout: SceneLayout, q: np.ndarray, options: MaskOptions,
+                        centre: np.ndarray | None = None) -> np.ndarray:
+    """The workspace mask as the module docstring defines it, on the (H, W, 3) world points, sphere by sphere."""
+    P = world_points(frame)
+    lo, hi = layout.workspace
+    m = (frame.depth > 0) & (P >= lo).all(-1) & (P <= hi).all(-1)
+    if options.mode == "foreground":
+        m &= P[..., 2] > layout.support_height + options.fg_height
+    if centre is not None:
+        m &= np.linalg.norm(P[..., :2] - centre[:2], axis=-1) < options.track_radius
+    c, r = robot_spheres(q, WIDTH, link_radius=options.link_radius, hand_radius=options.hand_radius,
+                         finger_radius=options.finger_radius)
+    for ci, ri in zip(c, r, strict=True):
+        m &= ((P - ci) ** 2).sum(-1) >= ri * ri
+    return m
+
+
+@pytest.mark.parametrize("mode", ["foreground", "workspace"])
+@pytest.mark.parametrize("centre", [None, TOP])
+def test_the_per_axis_mask_is_the_defined_mask(mode, centre):
+    """The fast path (one contiguous plane per world axis, squared distances by a matrix product) keeps exactly
+    the pixels of the definition, with the robot's hand in view and with cached planes passed in."""
+    frame = _render(_hand_centre())
+    opts = MaskOptions(mode=mode)
+    want = _mask_by_definition(frame, LAYOUT, Q_OVER, opts, centre)
+    got, _ = workspace_mask(frame, LAYOUT, Q_OVER, WIDTH, opts, centre)
+    assert want.sum() > 50 and (got == want).all()
+    planes = world_ray_planes(frame)
+    got2, _ = workspace_mask(frame, LAYOUT, Q_OVER, WIDTH, opts, centre, planes=planes)
+    assert (got2 == want).all()
+    with pytest.raises(ValueError, match="planes must be the frame's world_ray_planes"):
+        workspace_mask(frame, LAYOUT, Q_OVER, WIDTH, opts, planes=planes[:, :10])
+
+
+def test_in_spheres_matches_the_pairwise_distances():
+    rng = np.random.default_rng(3)
+    pts, c, r = rng.uniform(-1, 1, (500, 3)), rng.uniform(-1, 1, (20, 3)), rng.uniform(0.05, 0.4, 20)
+    want = (np.linalg.norm(pts[:, None] - c[None], axis=-1) < r).any(1)
+    assert 50 < want.sum() < 450 and (in_spheres(pts, c, r) == want).all()
+    assert in_spheres(np.zeros((0, 3)), c, r).shape == (0,) and not in_spheres(pts, c[:0], r[:0]).any()
+
+
+def test_denoising_keeps_a_clear_grasp_clear_under_depth_noise(patch_frame):
+    """1 cm of depth noise scatters the support's points over B's fingers: without the filter the clearance test
+    drops the clear grasp B too; with it (the default: the noise is estimated, then filtered) B is kept."""
+    rng = np.random.default_rng(0)
+    d = patch_frame.depth
+    noisy = dataclasses.replace(patch_frame, depth=np.where(d > 0, d + rng.normal(0, 0.01, d.shape), 0))
+    raw = Perceiver(TwoGraspDetector(), LAYOUT, clearance=ClearanceOptions(), denoise=DenoiseOptions("never"))
+    assert raw.perceive(noisy, _state()).candidates == () and raw.rejected == 2
+    assert raw.denoised == 0 and raw.depth_noise == 0.0
+    filt = Perceiver(TwoGraspDetector(), LAYOUT, clearance=ClearanceOptions(), denoise=DenoiseOptions())
+    assert [c.object_id for c in filt.perceive(noisy, _state()).candidates] == [2]
+    assert filt.denoised == 1 and abs(filt.depth_noise - 0.01) < 0.0015
+    # clean depth is estimated as noise-free and left alone
+    clean = Perceiver(TwoGraspDetector(), LAYOUT, clearance=ClearanceOptions(), denoise=DenoiseOptions())
+    assert [c.object_id for c in clean.perceive(patch_frame, _state()).candidates] == [2]
+    assert clean.denoised == 0 and clean.depth_noise < 1e-4
+
+
+@pytest.mark.parametrize("kwargs, match", [
+    ({"mode": "on"}, "mode must be 'auto' or 'never'"),
+    ({"floor": -0.001}, r"floor must be a number in \[0, 0.1\] m"),
+    ({"floor": True}, r"floor must be a number in \[0, 0.1\] m"),
+])
+def test_bad_denoise_options_raise(kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        DenoiseOptions(**kwargs)
+    with pytest.raises(TypeError, match="denoise must be DenoiseOptions or None"):
+        Perceiver(FakeDetector(), LAYOUT, denoise="auto")

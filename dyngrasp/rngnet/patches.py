@@ -10,19 +10,19 @@ image (rows = v). Channels: RGB in [0, 1], then XYZ normalised into the Normaliz
 
 from __future__ import annotations
 
-import cv2
 import numpy as np
 import torch
 import torch.nn.functional as F
 
 from .. import kernels
+from ..depth_filter import NOISE_FLOOR, denoise_depth, estimate_depth_noise, residual_noise
 from ..pointcloud import deproject_pixels, fit_plane, organized_cloud, voxel_cloud
 
 __all__ = ["PATCH_SIDE_RATIO", "xyz_map", "source_map", "lift_pixels", "extract_patches", "gather_patches",
-           "uniform_centres", "fps", "foreground_centres", "estimate_depth_noise", "denoise_depth", "residual_noise"]
+           "uniform_centres", "fps", "foreground_centres", "estimate_depth_noise", "denoise_depth", "residual_noise",
+           "NOISE_FLOOR"]
 
 PATCH_SIDE_RATIO = 10.0 / 3.0  # metric patch side / w_ref (0.2 m at w_ref = 0.06 m)
-NOISE_FLOOR = 1e-3  # m: depth noise below this is left alone by denoise_depth (a clean render estimates as 0)
 RANSAC_POINTS = 4000  # plane hypotheses are scored on at most this many points of the cloud
 
 
@@ -171,40 +171,6 @@ def gather_patches(rgb: np.ndarray, depth: np.ndarray, K: np.ndarray, centres: n
     out[:, 4] = np.where(valid, (y - ref[:, 1, None, None]) / wr, np.float32(0))
     out[:, 5] = np.where(valid, (zz - ref[:, 2, None, None]) / wr, np.float32(0))
     return out
-
-
-def estimate_depth_noise(depth: np.ndarray, stride: int = 2) -> float:
-    """Robust estimate (m) of per-pixel Gaussian depth noise: the median absolute second difference along rows
-    (every ``stride``-th row, pixels with depth only) over sqrt(6), scaled to a standard deviation. Depth edges
-    are outliers the median ignores, and a smooth surface's second difference is ~0, so a clean render gives
-    ~0 and sigma-noise gives ~sigma."""
-    d = np.asarray(depth, dtype=np.float32)[::stride]
-    a, b, c = d[:, :-2], d[:, 1:-1], d[:, 2:]
-    ok = (a > 0) & (b > 0) & (c > 0)
-    if ok.sum() < 100:
-        return 0.0
-    lap = np.abs((a - 2 * b + c)[ok])
-    return float(1.4826 * np.median(lap) / np.sqrt(6.0))
-
-
-def residual_noise(sigma: float) -> float:
-    """Noise (m) left by :func:`denoise_depth` on depth with noise ``sigma``: about sigma / 6 for the median +
-    bilateral filter (measured on the test scenes), unchanged below NOISE_FLOOR (no filtering)."""
-    return sigma if sigma < NOISE_FLOOR else sigma / 6.0
-
-
-def denoise_depth(depth: np.ndarray, sigma: float) -> np.ndarray:
-    """Edge-preserving denoising of a depth image (m) with noise ``sigma`` (m): two 5 x 5 median passes (which
-    keep depth steps) and a bilateral filter whose range kernel (3 x the noise left by the medians) does not
-    smooth across them. Pixels without depth stay 0 and are not filled. Below NOISE_FLOOR the image is returned
-    unchanged, so clean depth is not touched."""
-    if sigma < NOISE_FLOOR:
-        return depth
-    d = np.ascontiguousarray(depth, dtype=np.float32)
-    valid = d > 0
-    f = cv2.medianBlur(cv2.medianBlur(d, 5), 5)
-    f = cv2.bilateralFilter(f, 9, 3.0 * sigma / 5.0, 3.0)
-    return np.where(valid & (f > 0), f, 0).astype(np.float32)
 
 
 def _valid_pixels(depth: np.ndarray, mask: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
