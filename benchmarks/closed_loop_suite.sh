@@ -1,13 +1,13 @@
 #!/usr/bin/env bash
-# The closed-loop results of docs/benchmarks/closed-loop.md (issue 15): seeds 0-49 (sweeps, ablation cells and the
-# reduced runs: 20 episodes, seeds 0-19), latency auto, 2 worker processes. Each command resumes from its JSONL
+# The closed-loop results of docs/benchmarks/closed-loop.md (issue 15): seeds 0-49 (sweeps, ablation cells, the
+# motion families and RGB-D clutter: 20 or 10 episodes from seed 0), latency auto, 2 worker processes. Each command resumes from its JSONL
 # stream, so the suite can be stopped and started again. The sweep's 0.05 and 0.15 m/s cells of the RGB-D tier and
 # the ablation's "full" cells are the first 20 seeds of the 50-episode runs (c5, c15, hh).
 # Usage: bash benchmarks/closed_loop_suite.sh [OUT_DIR] [STEP ...]
 set -euo pipefail
 OUT=${1:-docs/benchmarks/data}
 shift || true
-STEPS=${*:-"c5 o5 c15 hh ohh hm ohm osweep csweep abl var noise nsweep oclutter abl15 clutter"}
+STEPS=${*:-"c5 o5 c15 hh ohh hm ohm osweep csweep abl var noise nsweep oclutter abl15 abl25 clutter"}
 mkdir -p "$OUT"
 B=".venv/bin/dyngrasp"
 RUN=(--executor process --workers 2 --no-progress --resume)
@@ -35,14 +35,14 @@ for step in $STEPS; do case $step in
   var) for m in stop_and_go varying curved; do
          bench "conveyor_${m}_rgbd" --env ConveyorGrasp-v0 --policy closed_loop --episodes 20 --seed 0 \
            --set conveyor.speed=0.1 --set conveyor.motion=$m; done ;;
-  noise) bench conveyor_5_depth_noise_rgbd --env ConveyorGrasp-v0 --policy closed_loop --episodes 20 --seed 0 \
+  noise) bench conveyor_5_depth_noise_rgbd --env ConveyorGrasp-v0 --policy closed_loop --episodes 50 --seed 0 \
            --set camera.depth_noise=0.01
-         bench conveyor_5_stereo_rgbd --env ConveyorGrasp-v0 --policy closed_loop --episodes 20 --seed 0 \
+         bench conveyor_5_stereo_rgbd --env ConveyorGrasp-v0 --policy closed_loop --episodes 50 --seed 0 \
            --set camera.sensor=stereo ;;
   nsweep) for n in 0 0.005 0.01 0.02; do
          bench "noisy_oracle_${n}" --env ConveyorGrasp-v0 --policy closed_loop --policy-arg detector=noisy_oracle \
            --policy-arg noise_position=$n --episodes 20 --seed 0 "${STATE[@]}" --set conveyor.speed=0.15; done ;;
-  abl|abl15) for cfg in "algorithm1:--policy-arg loop=algorithm1" \
+  abl|abl15|abl25) for cfg in "algorithm1:--policy-arg loop=algorithm1" \
                   "kalman:--policy-arg loop=algorithm1 --policy-arg tracker=kalman" \
                   "ruckig:--policy-arg loop=algorithm1 --policy-arg tracker=kalman --policy-arg controller=ruckig"; do
          name=${cfg%%:*}; args=${cfg#*:}
@@ -53,13 +53,14 @@ for step in $STEPS; do case $step in
            # shellcheck disable=SC2086
            bench "ablation_${name}_handover" --env HandoverGrasp-v0 --policy closed_loop $args --episodes 20 --seed 0
          else
+           v=0.${step#abl}
            # shellcheck disable=SC2086
-           bench "ablation_${name}_conveyor_0.15" --env ConveyorGrasp-v0 --policy closed_loop $args --episodes 20 \
-             --seed 0 --set conveyor.speed=0.15
+           bench "ablation_${name}_conveyor_$v" --env ConveyorGrasp-v0 --policy closed_loop $args --episodes 20 \
+             --seed 0 --set conveyor.speed=$v
          fi
        done ;;
   clutter) bench clutter_rgbd --env ClutterGrasp-v0 --policy closed_loop --episodes 10 --seed 0 ;;
   oclutter) bench clutter_oracle --env ClutterGrasp-v0 --policy closed_loop --policy-arg detector=oracle \
-        --episodes 20 --seed 0 "${STATE[@]}" ;;
+        --episodes 50 --seed 0 "${STATE[@]}" ;;
   *) echo "unknown step $step" >&2; exit 2 ;;
 esac; done
