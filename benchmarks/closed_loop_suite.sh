@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # The closed-loop results of docs/benchmarks/closed-loop.md (issue 15): seeds 0-49 (sweeps, ablation cells, the
-# motion families and RGB-D clutter: 20 or 10 episodes from seed 0), latency auto, 2 worker processes. Each command resumes from its JSONL
+# motion families, the stereo row and RGB-D clutter: 20 or 10 episodes from seed 0), latency auto, 2 worker processes. Each command resumes from its JSONL
 # stream, so the suite can be stopped and started again. The sweep's 0.05 and 0.15 m/s cells of the RGB-D tier and
 # the ablation's "full" cells are the first 20 seeds of the 50-episode runs (c5, c15, hh).
 # Usage: bash benchmarks/closed_loop_suite.sh [OUT_DIR] [STEP ...]
@@ -37,7 +37,7 @@ for step in $STEPS; do case $step in
            --set conveyor.speed=0.1 --set conveyor.motion=$m; done ;;
   noise) bench conveyor_5_depth_noise_rgbd --env ConveyorGrasp-v0 --policy closed_loop --episodes 50 --seed 0 \
            --set camera.depth_noise=0.01
-         bench conveyor_5_stereo_rgbd --env ConveyorGrasp-v0 --policy closed_loop --episodes 50 --seed 0 \
+         bench conveyor_5_stereo_rgbd --env ConveyorGrasp-v0 --policy closed_loop --episodes 20 --seed 0 \
            --set camera.sensor=stereo ;;
   nsweep) for n in 0 0.005 0.01 0.02; do
          bench "noisy_oracle_${n}" --env ConveyorGrasp-v0 --policy closed_loop --policy-arg detector=noisy_oracle \
