@@ -807,5 +807,7 @@ class GreedySelector(_Base):
 SELECTORS: Registry[Selector] = Registry("selector")
 SELECTORS.register("best", SelectorOptions, HysteresisSelector,
                    doc="highest utility (score - time to intercept - penalties) among feasible tracks, hysteresis")
+SELECTORS.register("score", SelectorOptions, HysteresisSelector,
+                   doc="the same as best: the best-score (utility) selector, the baseline of the learnt one")
 SELECTORS.register("greedy", SelectorOptions, GreedySelector,
                    doc="highest score each call within reach and tilt (Algorithm 1's sort by score; ablation)")

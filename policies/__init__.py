@@ -57,3 +57,14 @@ def make_policy(name: str, env: Any, seed: int | None = None, options: dict[str,
     options and bad values raise :class:`~dyngrasp.registry.OptionError` (a ``ValueError``) naming what is
     valid."""
     return POLICIES.make(name, options, env=env, seed=seed)
+
+
+def _register_envs() -> None:
+    """``GraspSelect-v0`` (:mod:`policies.selection_env`): grasp selection on the closed loop, for RL."""
+    import gymnasium as gym
+
+    if "GraspSelect-v0" not in gym.registry:
+        gym.register("GraspSelect-v0", entry_point="policies.selection_env:GraspSelectEnv")
+
+
+_register_envs()

@@ -61,7 +61,8 @@ from dyngrasp.latency import LATENCIES, MissingReferenceError
 from dyngrasp.panda import RobotState
 from dyngrasp.perception import ClearanceOptions, MaskOptions, Perceiver, workspace_mask
 from dyngrasp.registry import OptionError, resolved_config
-from dyngrasp.selection import SELECTORS, SelectionInput, predict_tracks
+from dyngrasp.selection import SELECTORS, Selection, SelectionInput, predict_tracks
+from dyngrasp.selection_rl import RLSelector  # noqa: F401 - registers the selector rl
 from dyngrasp.tracking import TRACKERS
 
 from .options import PRIVILEGED_TIERS, ClosedLoopOptions
@@ -139,6 +140,8 @@ class ClosedLoopPolicy:
                                            wmax=self.wmax, workspace=self.ee_box)
         sel = {"max_tilt_deg": o.oracle_max_tilt_deg if self.privileged else o.max_tilt_deg, "max_width": o.max_width,
                **(o.selector_options or {})}
+        if self.selector_name.endswith(".zip"):  # selector=PATH.zip: the learnt selector of that file
+            sel["path"], self.selector_name = self.selector_name, "rl"
         self.selector_options = SELECTORS.options(self.selector_name, sel)
         self.selector = SELECTORS.make(self.selector_name, self.selector_options, limits=self.controller.limits,
                                        workspace=self.layout.workspace)
@@ -246,27 +249,44 @@ class ClosedLoopPolicy:
                 self.detector.reset()
 
     def act(self, obs: dict, info: dict | None = None) -> np.ndarray:
-        t_cycle = time.perf_counter()
+        robot = self.begin_cycle(obs, info)
+        if self.selecting:
+            t0 = time.perf_counter()
+            self._select(robot, info)
+            self.stage_ms["select"].append(1000.0 * (time.perf_counter() - t0))
+        return self.finish_cycle(robot)
+
+    # one control cycle in three parts, for a caller that makes the select stage's decision itself (the
+    # GraspSelect-v0 env): begin_cycle; while `selecting`, selection_input + apply_selection; finish_cycle
+    def begin_cycle(self, obs: dict, info: dict | None = None) -> RobotState:
+        """Start a control cycle at ``obs``: advance the clock and run perception and tracking; returns the robot
+        state."""
+        self._t_cycle = time.perf_counter()
         robot = RobotState.from_obs(obs["robot"])
         self.q7 = robot.wrist
         self.t = self.steps * self.dt
         self.steps += 1
         self.timer += self.dt
-        n_detect = len(self.stage_ms["detect"])
+        self._n_detect = len(self.stage_ms["detect"])
         if self.phase in _PERCEIVING:
             self._perceive(obs, info, robot)
-        if self.phase in ("search", "approach"):
-            t0 = time.perf_counter()
-            self._select(robot, info)
-            self.stage_ms["select"].append(1000.0 * (time.perf_counter() - t0))
+        return robot
+
+    @property
+    def selecting(self) -> bool:
+        """Whether this cycle runs the select stage (the loop has not committed to a descent)."""
+        return self.phase in ("search", "approach")
+
+    def finish_cycle(self, robot: RobotState) -> np.ndarray:
+        """End the cycle: the controller's ``ee_twist`` action for the current phase and target."""
         t0 = time.perf_counter()
         ee, R_ee, width = robot.ee_position, Rotation.from_quat(robot.ee_quaternion), robot.width
         action = getattr(self, f"_{self.phase}")(ee, R_ee, width)
         now = time.perf_counter()
         self.stage_ms["control"].append(1000.0 * (now - t0))
-        self.stage_ms["cycle"].append(1000.0 * (now - t_cycle))
-        if len(self.stage_ms["detect"]) > n_detect:  # a cycle that ran the detector
-            self.stage_ms["detect_cycle"].append(1000.0 * (now - t_cycle))
+        self.stage_ms["cycle"].append(1000.0 * (now - self._t_cycle))
+        if len(self.stage_ms["detect"]) > self._n_detect:  # a cycle that ran the detector
+            self.stage_ms["detect_cycle"].append(1000.0 * (now - self._t_cycle))
         return action
 
     def target_estimate(self) -> dict[str, Any] | None:
@@ -370,14 +390,23 @@ class ClosedLoopPolicy:
         return p + v * (t - t0)
 
     def _select(self, robot: RobotState, info: dict | None) -> None:
+        inp = self.selection_input(robot, info)
+        self.apply_selection(self.selector.select(inp), inp)
+
+    def selection_input(self, robot: RobotState, info: dict | None) -> SelectionInput:
+        """What the select stage decides on now: the confirmed tracks predicted to now, the robot, the current
+        target, the obstacles (privileged tiers: ``info["obstacles"]``), the support and the EE velocity."""
         obstacles = []
         if self.privileged and info is not None:
             obstacles = [(np.asarray(b["lo"], float), np.asarray(b["hi"], float)) for b in info.get("obstacles", [])]
         tracks = predict_tracks(self.tracker, self.t)
         cur = self.target if any(tr.id == self.target for tr in tracks) else None
-        inp = SelectionInput(tracks, robot, cur, self.t, obstacles=obstacles, support_height=self.support_z,
-                             ee_velocity=self.last_v)
-        new = self.selector.select(inp).target(cur)
+        return SelectionInput(tracks, robot, cur, self.t, obstacles=obstacles, support_height=self.support_z,
+                              ee_velocity=self.last_v)
+
+    def apply_selection(self, selection: Selection, inp: SelectionInput) -> None:
+        """Make ``selection`` (of ``inp``) the target: a new id restarts the approach's target state."""
+        new = selection.target(inp.current)
         if new != self.target:
             if self.target is not None and new is not None:
                 self.switches += 1
@@ -385,7 +414,7 @@ class ClosedLoopPolicy:
             self.twin_lock = None
             self.vel_hist = []
             if new is not None:
-                self.target_track = next(tr for tr in tracks if tr.id == new)
+                self.target_track = next(tr for tr in inp.tracks if tr.id == new)
                 self._count("targets")
         self._refresh_target()
 

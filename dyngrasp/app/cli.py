@@ -240,6 +240,9 @@ def build_parser() -> argparse.ArgumentParser:
     from .cli_rngnet import add_parsers
 
     add_parsers(sub, _positive_int)
+    from .train_selector import add_parser as add_train_selector
+
+    add_train_selector(sub, _positive_int)
     return parser
 
 
@@ -310,9 +313,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         try:
             from .demo import demo_command
             from .eval_ap import eval_ap_command
+            from .train_selector import main as train_selector
 
             cmds = {"bench": _bench, "sweep": _sweep, "labels": _labels, "eval-ap": eval_ap_command,
-                    "demo": demo_command, **COMMANDS}
+                    "demo": demo_command, "train-selector": train_selector, **COMMANDS}
             return cmds[args.command](args)
         except UserError as e:
             raise BenchError(str(e)) from None
