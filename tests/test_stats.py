@@ -68,3 +68,25 @@ def test_summarize_clutter():
     assert not math.isnan(s["clearance_ci95"][0])
     none = summarize([_ep(False, "missed", attempts=0, successful_attempts=0)])
     assert none["attempt_success_rate"] is None
+
+
+def test_mcnemar_exact_known_values():
+    from dyngrasp.evaluation.stats import mcnemar_exact
+
+    assert mcnemar_exact(2, 10) == pytest.approx(2 * 79 / 4096)  # C(12,0)+C(12,1)+C(12,2) = 79
+    assert mcnemar_exact(10, 2) == mcnemar_exact(2, 10)
+    assert mcnemar_exact(0, 0) == 1.0 and mcnemar_exact(4, 4) == 1.0
+    assert mcnemar_exact(0, 6) == pytest.approx(2 / 64)
+    with pytest.raises(ValueError, match="discordant counts"):
+        mcnemar_exact(-1, 2)
+
+
+def test_paired_outcomes_table_and_seed_check():
+    from dyngrasp.evaluation.stats import paired_outcomes
+
+    a = [{"seed": s, "success": s % 2 == 0} for s in range(6)]
+    b = [{"seed": s, "success": s < 4} for s in range(6)]
+    t = paired_outcomes(a, b)
+    assert (t["pairs"], t["both"], t["a_only"], t["b_only"], t["neither"]) == (6, 2, 1, 2, 1)
+    with pytest.raises(ValueError, match="share their seeds"):
+        paired_outcomes(a, b[:5])

@@ -12,7 +12,7 @@ import statistics
 from collections import Counter
 from typing import Any
 
-__all__ = ["wilson_interval", "summarize"]
+__all__ = ["wilson_interval", "summarize", "mcnemar_exact", "paired_outcomes"]
 
 
 def wilson_interval(successes: int, n: int, z: float = 1.96) -> tuple[float, float]:
@@ -32,6 +32,33 @@ def wilson_interval(successes: int, n: int, z: float = 1.96) -> tuple[float, flo
     lo = 0.0 if successes == 0 else max(0.0, centre - half)
     hi = 1.0 if successes == n else min(1.0, centre + half)
     return lo, hi
+
+
+def mcnemar_exact(b: int, c: int) -> float:
+    """Two-sided exact McNemar p-value of paired binary outcomes with ``b`` pairs where only the first succeeded
+    and ``c`` where only the second did: the binomial test of min(b, c) among b + c discordant pairs at p = 1/2
+    (1.0 without discordant pairs)."""
+    if b < 0 or c < 0:
+        raise ValueError(f"discordant counts must be >= 0, got b={b}, c={c}")
+    n = b + c
+    if n == 0:
+        return 1.0
+    tail = sum(math.comb(n, i) for i in range(min(b, c) + 1)) / 2.0 ** n
+    return min(1.0, 2.0 * tail)
+
+
+def paired_outcomes(a: list[dict[str, Any]], b: list[dict[str, Any]]) -> dict[str, Any]:
+    """The paired table of two runs' episodes on the same seeds (each a dict with ``seed`` and ``success``):
+    ``pairs``, ``both``, ``a_only``, ``b_only``, ``neither`` and the exact McNemar ``p_value``. Seeds that the
+    runs do not share raise ``ValueError``."""
+    sa, sb = {int(e["seed"]): bool(e["success"]) for e in a}, {int(e["seed"]): bool(e["success"]) for e in b}
+    if set(sa) != set(sb):
+        raise ValueError(f"the runs must share their seeds: {len(set(sa) ^ set(sb))} seeds are in one only")
+    both = sum(sa[s] and sb[s] for s in sa)
+    a_only = sum(sa[s] and not sb[s] for s in sa)
+    b_only = sum(sb[s] and not sa[s] for s in sa)
+    return {"pairs": len(sa), "both": both, "a_only": a_only, "b_only": b_only,
+            "neither": len(sa) - both - a_only - b_only, "p_value": mcnemar_exact(a_only, b_only)}
 
 
 def _mean_median(values: list[float]) -> dict[str, float | None]:
