@@ -342,15 +342,39 @@ def _mask_xyz(depth: np.ndarray, xyz: list[np.ndarray], layout: SceneLayout, q: 
     return m, blob, pts
 
 
+#: The skin-colour box in YCrCb (OpenCV's 8-bit Cr and Cb), the classic rule of Chai and Ngan (1999):
+#: Cr in [133, 173], Cb in [77, 127]. Brightness (Y) is left free, so shading does not matter.
+SKIN_CR, SKIN_CB = (133, 173), (77, 127)
+
+
+def skin_pixels(rgb: np.ndarray, grow: int = 2) -> np.ndarray:
+    """(H, W) bool: the pixels of ``rgb`` (H, W, 3 uint8) whose colour is skin-like (:data:`SKIN_CR`,
+    :data:`SKIN_CB`), grown by ``grow`` px (a dilation) so that the blended edge pixels go too."""
+    import cv2
+
+    rgb = np.asarray(rgb)
+    if rgb.ndim != 3 or rgb.shape[2] != 3 or rgb.dtype != np.uint8:
+        raise ValueError(f"rgb must be an (H, W, 3) uint8 image, got {rgb.dtype} {rgb.shape}")
+    ycc = cv2.cvtColor(rgb, cv2.COLOR_RGB2YCrCb)
+    m = cv2.inRange(ycc, (0, SKIN_CR[0], SKIN_CB[0]), (255, SKIN_CR[1], SKIN_CB[1]))
+    if grow > 0:
+        m = cv2.dilate(m, np.ones((2 * grow + 1, 2 * grow + 1), np.uint8))
+    return m > 0
+
+
 class Perceiver:
     """Workspace mask + any grasp detector -> world-frame grasp candidates with their capture time.
 
     ``detector``: anything with ``detect(frame, mask) -> GraspSet`` (camera frame); ``layout``: the scene's
-    :class:`SceneLayout`; ``options``: :class:`MaskOptions`. It keeps the pixel rays of the last intrinsics
-    and image size, nothing else between frames."""
+    :class:`SceneLayout`; ``options``: :class:`MaskOptions`; ``clearance``: the observed-clearance test
+    (:class:`ClearanceOptions`, None: none); ``denoise``: when to filter the depth (None: never);
+    ``exclude_skin``: leave skin-coloured pixels (:func:`skin_pixels`: a giver's hand) out of the mask the
+    detector sees (they stay obstacles to the clearance test). It keeps the pixel rays and world ray planes of the
+    last camera, and counters, nothing else between frames."""
 
     def __init__(self, detector: GraspDetector, layout: SceneLayout, options: MaskOptions | None = None,
-                 clearance: ClearanceOptions | None = None, denoise: DenoiseOptions | None = None) -> None:
+                 clearance: ClearanceOptions | None = None, denoise: DenoiseOptions | None = None,
+                 exclude_skin: bool = False) -> None:
         if not callable(getattr(detector, "detect", None)):
             raise TypeError(f"detector must have a detect(frame, mask) method, got {type(detector).__name__}")
         if not isinstance(layout, SceneLayout):
@@ -367,6 +391,7 @@ class Perceiver:
         self.options = options
         self.clearance = clearance
         self.denoise = denoise
+        self.exclude_skin = bool(exclude_skin)
         self.rejected = 0  # grasps the clearance test dropped, over the Perceiver's life
         self.denoised = 0  # frames filtered (depth_filter.denoise_depth) because their depth noise was high
         self.depth_noise = 0.0  # m, the last frame's estimated depth noise (0.0 when denoise is None or never)
@@ -447,6 +472,8 @@ class Perceiver:
         q, width, centre, region = _mask_inputs(frame, robot_state.q, robot_state.width, centre, region)
         xyz = _world_xyz(frame, self.world_planes(frame), None)  # one set of world planes for both masks
         m, blob, _ = _mask_xyz(frame.depth, xyz, self.layout, q, width, self.options, centre, region)
+        if self.exclude_skin:  # a giver's hand: not a grasp target (it stays an obstacle for the clearance test)
+            m &= ~skin_pixels(frame.rgb)
         stamp = float(frame.stamp)
         detected = bool(m.sum() >= min_pixels)
         grasps = GraspSet.empty("world")

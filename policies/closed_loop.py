@@ -174,7 +174,8 @@ class ClosedLoopPolicy:
         self.mask_mode = o.mask if o.mask != "auto" else ("foreground" if o.detector == "rngnet" else "workspace")
         self.mask_options = MaskOptions(mode=self.mask_mode, fg_height=o.fg_height, track_radius=o.track_radius)
         self.perceiver = Perceiver(self.detector, self.layout, self.mask_options,
-                                   ClearanceOptions() if o.clearance_check else None, DenoiseOptions(mode=o.denoise))
+                                   ClearanceOptions() if o.clearance_check else None, DenoiseOptions(mode=o.denoise),
+                                   exclude_skin=o.exclude_skin)
         self.extra_depth = o.extra_depth
 
     def _make_latency(self, o: ClosedLoopOptions) -> Any:

@@ -69,6 +69,9 @@ class ClosedLoopOptions:
     denoise: Literal["auto", "never"] = field(default="auto", metadata={
         "help": "rgbd tiers: filter the depth (median + bilateral) when its estimated noise is 1 mm or more "
                 "before the mask and the clearance test (auto), or never (dyngrasp.depth_filter)"})
+    exclude_skin: bool = field(default=False, metadata={
+        "help": "rgbd tiers: leave skin-coloured pixels (a giver's hand) out of the detector's mask "
+                "(dyngrasp.perception.skin_pixels); off: 3/10 against 4/10 on handover seeds 100-109"})
     max_tilt_deg: float = _f(35.0, 0.0, 60.0, "deg: steepest approach tilt from straight down")
     oracle_max_tilt_deg: float = _f(20.0, 0.0, 60.0, "deg: the same for the oracle tiers' ground-truth grasps")
     max_width: float = _f(MAX_OPENING, 0.01, MAX_OPENING, "m")

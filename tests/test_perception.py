@@ -19,6 +19,7 @@ from dyngrasp.perception import (
     Perceiver,
     SceneLayout,
     in_spheres,
+    skin_pixels,
     workspace_mask,
     world_points,
     world_ray_planes,
@@ -548,3 +549,44 @@ def test_bad_denoise_options_raise(kwargs, match):
         DenoiseOptions(**kwargs)
     with pytest.raises(TypeError, match="denoise must be DenoiseOptions or None"):
         Perceiver(FakeDetector(), LAYOUT, denoise="auto")
+
+
+def test_skin_pixels_follow_the_ycrcb_rule():
+    rgb = np.array([[[217, 173, 140], [180, 160, 20], [30, 60, 200], [120, 90, 75]]], np.uint8)
+    # the giver's hand and a shaded skin tone are skin; a yellow and a blue object are not
+    assert skin_pixels(rgb, grow=0).tolist() == [[True, False, False, True]]
+    assert skin_pixels(rgb, grow=1).all()  # grown by a pixel, the skin takes its neighbours
+    with pytest.raises(ValueError, match="uint8"):
+        skin_pixels(rgb.astype(float))
+
+
+def test_exclude_skin_hides_a_hand_from_the_detector_only():
+    """Skin-coloured box pixels leave the detector's mask; the rest of it stays."""
+    frame = _render(stamp=2.5)
+    P = _points(frame)
+    top = _on_box_top(P)
+    rgb = np.full((H, W, 3), 40, np.uint8)
+    rgb[top] = (217, 173, 140)
+    frame = dataclasses.replace(frame, rgb=rgb)
+    det = FakeDetector()
+    plain = Perceiver(FakeDetector(), LAYOUT, MaskOptions(mode="foreground")).perceive(frame, _state())
+    p = Perceiver(det, LAYOUT, MaskOptions(mode="foreground"), exclude_skin=True).perceive(frame, _state())
+    assert plain.mask[top].all() and not p.mask[top].any()
+    assert p.mask.sum() > 30 and (p.mask <= plain.mask).all()  # the box's sides stay
+
+
+def test_skin_pixels_stay_obstacles_to_the_clearance_test(patch_frame):
+    skin = dataclasses.replace(patch_frame, rgb=np.full((H, W, 3), (217, 173, 140), np.uint8))  # all skin
+    perceiver = Perceiver(TwoGraspDetector(), LAYOUT, MaskOptions(mode="workspace"), clearance=ClearanceOptions(),
+                          exclude_skin=True)
+    perceiver.perceive(skin, _state())
+    assert perceiver.rejected == 0  # nothing left to detect in: the detector is not called, nothing tested
+    perceiver = Perceiver(TwoGraspDetector(), LAYOUT, MaskOptions(mode="workspace"), clearance=ClearanceOptions(),
+                          exclude_skin=True)
+    half = patch_frame.rgb.copy()
+    P = _points(patch_frame)
+    lo, hi, z = PATCH
+    on = (np.abs(P[..., 2] - z) < 1e-6)
+    half[on] = (217, 173, 140)  # only the patch over A is skin: A is still rejected by it
+    p = perceiver.perceive(dataclasses.replace(patch_frame, rgb=half), _state())
+    assert [c.object_id for c in p.candidates] == [2] and perceiver.rejected == 1
