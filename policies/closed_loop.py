@@ -11,6 +11,8 @@
   public description (``env.unwrapped.scene_description(margin, max_height)``: support height, workspace box,
   control period, the action's limits). Nothing else of the env is read (``tests/test_public_interface.py``), and
   never ``info``. While a target is tracked the mask is cut to ``track_radius`` around its predicted position.
+  Depth with an estimated noise of 1 mm or more is filtered first (``denoise``, :mod:`dyngrasp.depth_filter`);
+  ``exclude_skin`` leaves skin-coloured pixels (a giver's hand) out of the detector's mask.
 * ``oracle``: :class:`dyngrasp.privileged.OraclePerceiver`, the ground-truth grasps posed at the true object
   poses of ``info["objects"]``, collision-checked against ``info["obstacles"]``, delivered at the frame rate
   (``privileged: true`` in results). ``noisy_oracle``: the same degraded (``noise_position``,
@@ -24,7 +26,10 @@ seconds. Detections are offered every ``detect_every`` control steps.
 
 **Stages** (the same for every tier): the tracker (:data:`dyngrasp.tracking.TRACKERS`, default ``kalman``) is
 updated with each released detection at its capture time; the selector (:data:`dyngrasp.selection.SELECTORS`,
-default ``best``) picks the target among the tracks predicted to now, while the hand is not committed to a grasp;
+default ``best``; ``score`` is the same; ``rl`` or ``PATH.zip`` a learnt one, :mod:`dyngrasp.selection_rl`) picks
+the target among the tracks predicted to now, while the hand is not committed to a grasp (:meth:`begin_cycle`,
+:meth:`selection_input`, :meth:`apply_selection` and :meth:`finish_cycle` let a caller make that decision:
+``GraspSelect-v0``);
 the controller (:data:`dyngrasp.control.CONTROLLERS`, default ``ruckig``) intercepts the target's predicted EE
 pose *and velocity*.
 
