@@ -189,3 +189,16 @@ def test_a_1000_step_training_smoke_run(tmp_path):
                "--n-envs", "2", "--out", str(tmp_path / "s"), "--eval-every", "500", "--eval-episodes", "2",
                "--no-progress", "--set", "conveyor.speed=0.2"])
     assert rc == 0 and json.loads((tmp_path / "s" / "selector.json").read_text())["timesteps"] >= 1000
+
+
+def test_the_shipped_selector_loads_and_decides():
+    """selector=rl: the shipped zip and its card; on a scene with two feasible tracks it picks a valid slot."""
+    from dyngrasp.selection_rl import RLSelector
+
+    sel = SELECTORS.make("rl", {}, limits=LIMITS)
+    assert isinstance(sel, RLSelector) and sel.card["scene"] == "conveyor" and sel.card["timesteps"] > 0
+    assert sel.resolved()["card"]["detector"] == "noisy_oracle"
+    tracks = [trk(1, (0.5, 0.0, 0.1), score=0.9), trk(2, (0.5, 0.1, 0.1), score=0.5)]
+    s = sel.select(inp(tracks))
+    assert s.choice in (1, 2)
+    assert sel.select(inp(tracks, current=s.choice, t=0.1)).choice is KEEP  # between decisions
