@@ -1,10 +1,11 @@
 """Paired comparison of two `dyngrasp bench` runs on the same seeds (e.g. selector=score against selector=rl).
 
-    .venv/bin/python benchmarks/paired_compare.py A.json B.json [--names score rl]
+    .venv/bin/python benchmarks/paired_compare.py A.json B.json [--names score rl] [--common]
 
 Prints each run's success rate with its Wilson 95 % interval, the paired table (both / A only / B only /
 neither) and the exact McNemar p-value (:func:`dyngrasp.evaluation.stats.mcnemar_exact`); for clutter runs also
-the attempt success rates. The runs must share env, seeds and overrides.
+the attempt success rates. The runs must share env and overrides; their seeds too, or with ``--common`` only
+the seeds both ran are compared (a run still in progress: pass its ``.jsonl`` stream).
 """
 
 from __future__ import annotations
@@ -15,13 +16,35 @@ import json
 from dyngrasp.evaluation.stats import paired_outcomes, wilson_interval
 
 
+def _load(path: str) -> dict:
+    """A bench result (``.json``) or the stream of one (``.jsonl``: its header and the records so far)."""
+    if not path.endswith(".jsonl"):
+        with open(path) as f:
+            return json.load(f)
+    out: dict = {"per_episode": []}
+    with open(path) as f:
+        for line in f:
+            o = json.loads(line)
+            if "header" in o:
+                out["env"], out["overrides"] = o["header"]["env"], o["header"]["overrides"]
+            elif "result" in o:
+                out["per_episode"].append(o["result"]["record"])
+    return out
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("a")
     ap.add_argument("b")
     ap.add_argument("--names", nargs=2, default=("A", "B"))
+    ap.add_argument("--common", action="store_true", help="compare on the seeds both runs have")
     args = ap.parse_args()
-    ra, rb = (json.load(open(p)) for p in (args.a, args.b))
+    ra, rb = (_load(p) for p in (args.a, args.b))
+    if args.common:
+        shared = {e["seed"] for e in ra["per_episode"]} & {e["seed"] for e in rb["per_episode"]}
+        for r in (ra, rb):
+            r["per_episode"] = sorted((e for e in r["per_episode"] if e["seed"] in shared), key=lambda e: e["seed"])
+        print(f"common   {len(shared)} seeds")
     for key in ("env", "overrides"):
         if ra.get(key) != rb.get(key):
             raise SystemExit(f"the runs differ in {key}: {ra.get(key)!r} vs {rb.get(key)!r}")

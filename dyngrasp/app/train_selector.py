@@ -3,7 +3,8 @@
     dyngrasp train-selector --scene conveyor --detector noisy_oracle --timesteps 20000 --n-envs 2 --out out/sel \\
         --init bc --set conveyor.speed=0.2
 
-What it writes under ``--out``: ``logs/`` (SB3's CSV ``progress.csv`` and TensorBoard events), ``checkpoints/``
+What it writes under ``--out``: ``logs/`` (SB3's CSV ``progress.csv`` and TensorBoard events; a resumed run
+in ``logs/resume_<steps>/``), ``checkpoints/``
 (every ``--checkpoint-every`` steps; ``--resume`` continues from the newest), ``evaluations.json`` (the success
 rate on held-out seeds every ``--eval-every`` steps, beside the best-score selector's on the same seeds),
 ``learning_curve.png``, ``selector.zip`` (the final policy) and ``selector.json`` (its card: the command, steps,
@@ -245,7 +246,9 @@ def main(args: argparse.Namespace) -> int:
                 model.save(out / "bc_init.zip")
                 print(f"bc      {bc['decisions']} decisions of the best-score selector ({bc['episodes']} episodes), "
                       f"train accuracy {bc['train_accuracy']:.3f}; wrote {out / 'bc_init.zip'}")
-        model.set_logger(configure(str(out / "logs"), ["csv", "tensorboard"]))
+        # a resumed run logs to its own folder: SB3's CSV writer starts its file anew
+        logs = out / "logs" if ckpt is None else out / "logs" / f"resume_{model.num_timesteps}"
+        model.set_logger(configure(str(logs), ["csv", "tensorboard"]))
         heuristic = state.get("heuristic") or evaluate(None, kwargs, args.eval_episodes, heuristic=True)
 
         def record() -> None:
