@@ -57,10 +57,11 @@ a break (each challenger has its own timer), so near-equal grasps whose scores a
 the failure penalty, every call, among the tracks that pass only the gripper tilt and reach checks; no
 hysteresis, no intercept, width or collision test (the ablation).
 
-For a learnt selector (a Stable-Baselines3 policy over ``Discrete(K + 1)``, K candidates + "keep", with an
-action mask) :meth:`SelectionInput.to_array` gives the fixed-size candidate array and mask (layout:
-:data:`FEATURES`) and :meth:`Selection.from_action` / :meth:`Selection.to_action` map actions to selections and
-back.
+``"score"`` is the same selector as ``"best"`` (the name the RL comparison uses); ``"rl"`` is the learnt one
+(:mod:`dyngrasp.selection_rl`, its options :class:`RLSelectorOptions`, loaded on first use). For a learnt selector
+(a Stable-Baselines3 policy over ``Discrete(K + 1)``, K candidates + "keep", with an action mask)
+:meth:`SelectionInput.to_array` gives a fixed-size candidate array and mask (layout: :data:`FEATURES`) and
+:meth:`Selection.from_action` / :meth:`Selection.to_action` map actions to selections and back.
 """
 
 from __future__ import annotations
@@ -82,7 +83,7 @@ from .validation import finite_vector, workspace_box
 
 __all__ = ["KEEP", "Keep", "Selector", "SelectionInput", "Selection", "SelectorOptions", "TrackEvaluation",
            "FailureMemory", "HysteresisSelector", "GreedySelector", "SELECTORS", "FEATURES", "evaluate_tracks",
-           "intercept_time", "predict_tracks", "ee_targets", "DEFAULT_VMAX"]
+           "intercept_time", "predict_tracks", "ee_targets", "DEFAULT_VMAX", "RLSelectorOptions"]
 
 #: m/s: the envs' default ``robot.max_linear_speed``, the speed cap of the default limits (no ``limits`` given)
 DEFAULT_VMAX = 0.85
@@ -802,6 +803,19 @@ class GreedySelector(_Base):
         return Selection(best.id, f"highest score: track {best.id}{what}, {best.utility:.3f}", scores, rejected)
 
 
+@dataclass(frozen=True)
+class RLSelectorOptions(SelectorOptions):
+    """``rl``: the feasibility checks of :class:`~dyngrasp.selection.SelectorOptions` (its utility weights are
+    unused) and ``path``: the SB3 zip (``default``: the shipped
+    :data:`dyngrasp.selection_rl.DEFAULT_MODEL`); ``k``: candidate slots
+    (the model's); ``decision_interval`` (s); ``deterministic``: the policy's most likely action (else sampled)."""
+
+    path: str = field(default="default", metadata={"help": "SB3 zip of a MaskablePPO selector, or 'default'"})
+    k: int = field(default=8, metadata={"range": (1, 64), "help": "candidate slots"})
+    decision_interval: float = field(default=0.25, metadata={"range": (0.0, 10.0), "help": "s between decisions"})
+    deterministic: bool = True
+
+
 # ---------------------------------------------------------------------- registry
 #: Selectors by name; ``SELECTORS.make(name, options, limits=controller.limits, workspace=(lo, hi))``.
 SELECTORS: Registry[Selector] = Registry("selector")
@@ -811,3 +825,5 @@ SELECTORS.register("score", SelectorOptions, HysteresisSelector,
                    doc="the same as best: the best-score (utility) selector, the baseline of the learnt one")
 SELECTORS.register("greedy", SelectorOptions, GreedySelector,
                    doc="highest score each call within reach and tilt (Algorithm 1's sort by score; ablation)")
+SELECTORS.register("rl", RLSelectorOptions, "dyngrasp.selection_rl:RLSelector",
+                   doc="a MaskablePPO policy over the candidate slots (dyngrasp train-selector); path=ZIP")

@@ -22,7 +22,6 @@ from __future__ import annotations
 import json
 import math
 import zipfile
-from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
 from typing import Any
@@ -33,7 +32,7 @@ from .control import Limits
 from .registry import OptionError
 from .selection import (
     KEEP,
-    SELECTORS,
+    RLSelectorOptions,
     Selection,
     SelectionInput,
     SelectorOptions,
@@ -69,18 +68,6 @@ class SelectorModelError(OptionError):
 def obs_size(k: int) -> int:
     """Length of the observation for ``k`` slots."""
     return k * len(SLOT_FEATURES) + len(ROBOT_FEATURES)
-
-
-@dataclass(frozen=True)
-class RLSelectorOptions(SelectorOptions):
-    """``rl``: the feasibility checks of :class:`~dyngrasp.selection.SelectorOptions` (its utility weights are
-    unused) and ``path``: the SB3 zip (``default``: the shipped :data:`DEFAULT_MODEL`); ``k``: candidate slots
-    (the model's); ``decision_interval`` (s); ``deterministic``: the policy's most likely action (else sampled)."""
-
-    path: str = field(default="default", metadata={"help": "SB3 zip of a MaskablePPO selector, or 'default'"})
-    k: int = field(default=8, metadata={"range": (1, 64), "help": "candidate slots"})
-    decision_interval: float = field(default=0.25, metadata={"range": (0.0, 10.0), "help": "s between decisions"})
-    deterministic: bool = True
 
 
 class SelectionObserver:
@@ -220,6 +207,3 @@ class RLSelector(_Base):
         action, _ = self.model.predict(obs, action_masks=mask, deterministic=self.options.deterministic)
         return self.observer.decide(action, inp, mask)
 
-
-SELECTORS.register("rl", RLSelectorOptions, RLSelector,
-                   doc="a MaskablePPO policy over the candidate slots (dyngrasp train-selector); path=ZIP")

@@ -67,7 +67,6 @@ from dyngrasp.panda import RobotState
 from dyngrasp.perception import ClearanceOptions, MaskOptions, Perceiver, workspace_mask
 from dyngrasp.registry import OptionError, resolved_config
 from dyngrasp.selection import SELECTORS, Selection, SelectionInput, predict_tracks
-from dyngrasp.selection_rl import RLSelector  # noqa: F401 - registers the selector rl
 from dyngrasp.tracking import TRACKERS
 
 from .options import PRIVILEGED_TIERS, ClosedLoopOptions

@@ -332,7 +332,7 @@ def test_from_action_round_trip_and_errors():
 
 # ---------------------------------------------------------------------- registry, protocol, errors
 def test_registry_and_protocol():
-    assert set(SELECTORS.names()) == {"best", "greedy"}
+    assert set(SELECTORS.names()) == {"best", "score", "greedy", "rl"}
     for name in SELECTORS:
         s = SELECTORS.make(name, {"max_tilt_deg": 30.0}, limits=LIMITS, workspace=((0, -1, 0), (1, 1, 1)))
         assert isinstance(s, Selector) and s.options.max_tilt_deg == 30.0
