@@ -60,8 +60,10 @@ hysteresis, no intercept, width or collision test (the ablation).
 ``"score"`` is the same selector as ``"best"`` (the name the RL comparison uses); ``"rl"`` is the learnt one
 (:mod:`dyngrasp.selection_rl`, its options :class:`RLSelectorOptions`, loaded on first use). For a learnt selector
 (a Stable-Baselines3 policy over ``Discrete(K + 1)``, K candidates + "keep", with an action mask)
-:meth:`SelectionInput.to_array` gives a fixed-size candidate array and mask (layout: :data:`FEATURES`) and
-:meth:`Selection.from_action` / :meth:`Selection.to_action` map actions to selections and back.
+:meth:`Selection.from_action` / :meth:`Selection.to_action` map actions to selections and back;
+:meth:`SelectionInput.to_array` gives the raw candidate array (layout: :data:`FEATURES`, raw scores), while the
+``rl`` selector observes through :class:`dyngrasp.selection_rl.SelectionObserver` (ranks and score gaps, which
+transfer between detectors).
 """
 
 from __future__ import annotations
