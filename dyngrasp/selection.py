@@ -780,6 +780,15 @@ class HysteresisSelector(_Base):
         return Selection(KEEP, f"keep {cur.id}: utility {cur.utility:.3f}, best other within the margin {o.margin}",
                          scores, rejected)
 
+    def peek(self, inp: SelectionInput) -> Selection:
+        """What :meth:`select` would return at ``inp``, leaving the hysteresis timers and the clock as they were
+        (a teacher's action for behaviour cloning)."""
+        saved = (dict(self._leads), self._leads_for, self._t)
+        try:
+            return self.select(inp)
+        finally:
+            self._leads, self._leads_for, self._t = saved
+
     def _switch(self, e: TrackEvaluation, reason: str, scores: dict[int, float], rejected: dict[int, str]
                 ) -> Selection:
         self._leads, self._leads_for = {}, e.id

@@ -173,9 +173,7 @@ class GraspSelectEnv(gym.Env):
         """The best-score selector's action at ``inp`` (without advancing its timers): "keep" when it keeps or
         selects nothing, else its choice's slot; an action ``mask`` rules out (a choice outside the slots) becomes
         the first valid one."""
-        state = (dict(self.heuristic._leads), self.heuristic._leads_for, self.heuristic._t)
-        sel: Selection = self.heuristic.select(inp)
-        self.heuristic._leads, self.heuristic._leads_for, self.heuristic._t = state
+        sel: Selection = self.heuristic.peek(inp)
         if (sel.choice is None or sel.target(inp.current) == inp.current) and mask[self.k]:
             return self.k
         ids = inp.slot_ids(self.k)
