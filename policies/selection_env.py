@@ -57,6 +57,8 @@ class GraspSelectEnv(gym.Env):
         for name, v in (("collision_penalty", collision_penalty), ("time_cost", time_cost)):
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
                 raise ValueError(f"{name} must be a number >= 0, got {v!r}")
+        import envs  # noqa: F401 - registers the scenes
+
         from . import make_policy
 
         over = dict(overrides or {})
