@@ -53,7 +53,8 @@ def denoise_depth(depth: np.ndarray, sigma: float) -> np.ndarray:
 @dataclass(frozen=True)
 class DenoiseOptions:
     """When the Perceiver filters a frame's depth (:func:`filter_frame_depth`): ``mode`` ``auto`` when its
-    estimated noise is at least ``floor`` (m), ``never`` not at all."""
+    estimated noise is at least ``floor`` (m; a floor below :data:`NOISE_FLOOR` acts as NOISE_FLOOR, under which
+    :func:`denoise_depth` leaves depth alone), ``never`` not at all."""
 
     mode: str = field(default="auto", metadata={"choices": ("auto", "never")})
     floor: float = field(default=NOISE_FLOOR, metadata={"range": (0.0, 0.1), "help": "m"})

@@ -41,7 +41,7 @@ from .selection import (
 )
 
 __all__ = ["RLSelectorOptions", "RLSelector", "SelectionObserver", "SLOT_FEATURES", "ROBOT_FEATURES", "obs_size",
-           "load_model", "DEFAULT_MODEL", "SelectorModelError"]
+           "load_model", "model_path", "DEFAULT_MODEL", "SelectorModelError"]
 
 #: Per-slot columns: EE target minus EE (m), track velocity (m/s), approach tilt (rad), width (m), score rank
 #: (slot / K), score gap to the best slot over the slots' spread (<= 0), time to intercept over the horizon,
@@ -80,7 +80,6 @@ class SelectionObserver:
         if not math.isfinite(decision_interval) or decision_interval < 0:
             raise ValueError(f"decision_interval must be >= 0 s, got {decision_interval!r}")
         self.selector, self.k, self.interval = selector, k, float(decision_interval)
-        self.size = obs_size(k)
         self.reset()
 
     def reset(self) -> None:
@@ -138,14 +137,17 @@ class SelectionObserver:
         return Selection.from_action(action, inp, self.k, mask)
 
 
-def _default_path() -> Path:
-    return Path(str(resources.files("dyngrasp") / "selectors" / DEFAULT_MODEL))
+def model_path(path: str | Path) -> Path:
+    """The file of a selector model option: ``default`` is the shipped :data:`DEFAULT_MODEL`."""
+    if str(path) == "default":
+        return Path(str(resources.files("dyngrasp") / "selectors" / DEFAULT_MODEL))
+    return Path(path)
 
 
 def load_model(path: str | Path, k: int) -> Any:
     """The MaskablePPO model at ``path`` (``default``: the shipped one), checked against ``k`` slots. A missing
     file, a file that is not an SB3 zip, or a model of another size raises :class:`SelectorModelError`."""
-    p = _default_path() if str(path) == "default" else Path(path)
+    p = model_path(path)
     if not p.is_file():
         raise SelectorModelError(f"selector model {str(p)!r} does not exist (train one with `dyngrasp "
                                  "train-selector`, or pass selector=score)")
@@ -168,8 +170,7 @@ def load_model(path: str | Path, k: int) -> Any:
 
 def model_card(path: str | Path) -> dict[str, Any] | None:
     """The JSON card beside a model zip (``X.zip`` -> ``X.json``), or None."""
-    p = _default_path() if str(path) == "default" else Path(path)
-    card = p.with_suffix(".json")
+    card = model_path(path).with_suffix(".json")
     return json.loads(card.read_text()) if card.is_file() else None
 
 
@@ -196,8 +197,7 @@ class RLSelector(_Base):
     def resolved(self) -> dict[str, Any]:
         card = {k: self.card[k] for k in ("command", "timesteps", "scene", "detector") if k in self.card} \
             if self.card else None
-        return {**super().resolved(), "model": str(_default_path() if self.options.path == "default"
-                                                   else self.options.path), "card": card}
+        return {**super().resolved(), "model": str(model_path(self.options.path)), "card": card}
 
     def select(self, inp: SelectionInput) -> Selection:
         self._start(inp)
