@@ -7,6 +7,7 @@ projected by :mod:`dyngrasp.pointcloud`, which states the pixel convention.
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass
 
 import numpy as np
@@ -16,6 +17,7 @@ from . import pointcloud
 
 __all__ = [
     "RGBDFrame",
+    "depth_no_reading",
     "pose_to_matrix",
     "matrix_to_pose",
     "invert_transform",
@@ -83,13 +85,34 @@ def look_at(eye: np.ndarray, target: np.ndarray, up: np.ndarray = (0.0, 0.0, 1.0
     return T
 
 
+def depth_no_reading(depth: np.ndarray, what: str = "depth", stacklevel: int = 2) -> np.ndarray:
+    """``depth`` (H, W) in metres with NaN and +-inf (how ROS float images mark a missing reading) set to 0,
+    the project's "no reading".
+
+    A finite input is returned as it is (one ``np.isfinite`` pass); otherwise a copy is returned, the input is
+    left unchanged, and one ``RuntimeWarning`` counts the replaced pixels:
+    ``"<what>: N NaN/inf pixels of M treated as no reading (0)"``. ``stacklevel`` is passed to
+    :func:`warnings.warn` (2: the line that called this function)."""
+    finite = np.isfinite(depth)
+    if finite.all():
+        return depth
+    out = np.where(finite, depth, depth.dtype.type(0))
+    warnings.warn(f"{what}: {int(finite.size - np.count_nonzero(finite))} NaN/inf pixels of {finite.size} "
+                  "treated as no reading (0)", RuntimeWarning, stacklevel=stacklevel)
+    return out
+
+
 @dataclass
 class RGBDFrame:
     """One camera frame.
 
     rgb: uint8 (H, W, 3); depth: float32 (H, W) in metres, 0 where there is no
-    reading; K: 3x3 intrinsics; T_world_cam: 4x4 pose of the OpenCV camera frame in
-    the world; stamp: capture time in seconds (simulation time in the envs).
+    reading; NaN and +-inf (how ROS float depth images mark a missing reading) are accepted
+    as no reading too: they are stored as 0 (in a copy; the caller's array is not changed)
+    with one ``RuntimeWarning`` per frame that counts them (:func:`depth_no_reading`);
+    negative depth raises ``ValueError``. K: 3x3 intrinsics; T_world_cam: 4x4 pose of the
+    OpenCV camera frame in the world; stamp: capture time in seconds (simulation time in
+    the envs).
     """
 
     rgb: np.ndarray
@@ -111,8 +134,7 @@ class RGBDFrame:
             )
         if self.K.shape != (3, 3) or self.T_world_cam.shape != (4, 4):
             raise ValueError("K must be 3x3 and T_world_cam 4x4")
-        if np.isnan(self.depth).any():
-            raise ValueError("depth contains NaN; use 0 for pixels with no reading")
+        self.depth = depth_no_reading(self.depth, stacklevel=4)  # caller -> __init__ -> __post_init__ -> here
         if (self.depth < 0).any():
             raise ValueError("depth contains negative values; use 0 for pixels with no reading")
 

@@ -4,15 +4,23 @@ Sources:
 
 * ``seen``    -- ``pybullet_data/random_urdfs/000-699``
 * ``similar`` -- ``pybullet_data/random_urdfs/700-999``
-* ``novel``   -- the other everyday meshes shipped in ``pybullet_data`` (duck, teddy,
-  mug, lego, jenga, bunny, ...) plus 24 procedurally generated primitives
+* ``novel``   -- shapes absent from training, by family (:func:`family_of`, ``NOVEL_FAMILIES``):
+  ``everyday``, the other meshes shipped in ``pybullet_data`` (duck, teddy, mug, lego, jenga,
+  bunny, ...); ``primitive``, 24 procedural boxes, cylinders, capsules and spheres
+  (``proc_*``); and the concave and thin household-like families of
+  :mod:`dyngrasp.shape_families` (``mug_00``, ``bowl_03``, ``plate_*``, ``thin_box_*``,
+  ``tool_*``, ``l_shape_*``, ``t_shape_*``, ``ring_05``, ...): ``compound`` objects of
+  convex parts
 * a user folder of ``.urdf`` or ``.obj`` files (``catalogue("path/to/dir")``)
 
 Every object's body frame sits at the centre of its mesh bounding box, so poses are
-comparable across sources. Sizes are normalised to everyday graspable objects (the
-shortest side 3-5.5 cm, the middle one at most 6.5 cm, the longest at most 11 cm; fixed
-per object), masses come from the convex hull volume at 500 kg/m^3 clipped to
-[0.03, 0.4] kg. Pure numpy/trimesh: no pybullet.
+comparable across sources; the body origin is also its centre of mass in the simulation.
+Sizes of the meshes are normalised to everyday graspable objects (the shortest side
+3-5.5 cm, the middle one at most 6.5 cm, the longest at most 11 cm; fixed per object),
+masses come from the convex hull volume at 500 kg/m^3 clipped to [0.03, 0.4] kg. The
+shape families keep their own sizes (plates and thin boxes stay thin) and masses (the
+material volume of the parts times a per-family density, clipped to the same range; see
+:mod:`dyngrasp.shape_families`). Pure numpy/trimesh: no pybullet.
 """
 
 from __future__ import annotations
@@ -26,7 +34,10 @@ from pathlib import Path
 import numpy as np
 import trimesh
 
-__all__ = ["CatalogueObject", "catalogue", "object_names", "get_object", "SPLITS", "pybullet_data_path"]
+from . import shape_families
+
+__all__ = ["CatalogueObject", "catalogue", "object_names", "get_object", "SPLITS", "pybullet_data_path",
+           "family_of", "FAMILIES", "NOVEL_FAMILIES"]
 
 SPLITS = ("seen", "similar", "novel", "all")
 DENSITY = 500.0  # kg/m^3
@@ -72,7 +83,10 @@ class CatalogueObject:
 
     kind: ``mesh`` (an OBJ file scaled by ``scale``), ``urdf`` (loaded as written),
     or a primitive ``box`` / ``cylinder`` / ``sphere`` / ``capsule`` with ``dims`` in
-    metres (box: full sizes x, y, z; cylinder/capsule: radius, length; sphere: radius).
+    metres (box: full sizes x, y, z; cylinder/capsule: radius, length; sphere: radius),
+    or ``compound``: the convex ``parts``, each ``(kind, dims, position, quaternion)`` with a
+    ``box`` or ``cylinder`` kind and dims as above, posed in the body frame (m; quaternion
+    x, y, z, w), simulated one collision shape per part; its mesh is their boolean union.
     ``offset`` is the mesh-frame point (m, after scaling) that becomes the body origin.
     """
 
@@ -87,6 +101,7 @@ class CatalogueObject:
     friction: float = FRICTION
     rgba: tuple[float, float, float, float] = (0.6, 0.6, 0.6, 1.0)
     extents: tuple[float, float, float] = field(default=(0.0, 0.0, 0.0))
+    parts: tuple[tuple[str, tuple[float, ...], tuple[float, float, float], tuple[float, float, float, float]], ...] = ()
 
     def mesh(self) -> trimesh.Trimesh:
         """Triangle mesh in the body frame (metres). For ``urdf`` objects, the first collision mesh."""
@@ -102,13 +117,31 @@ def _mesh_cached(obj: CatalogueObject) -> trimesh.Trimesh:
         return m
     if obj.kind == "urdf":
         return _urdf_mesh(Path(obj.path))
+    if obj.kind == "compound":
+        return shape_families.union_mesh(obj.parts)  # closed and watertight: labels keep the cavities
     return _primitive_mesh(obj.kind, obj.dims)
 
 
 def _load_obj(path: str) -> trimesh.Trimesh:
-    m = trimesh.load(path, force="mesh", process=False)
+    """The triangle mesh in the file ``path`` (its own units and frame). A missing file raises
+    ``FileNotFoundError``; a file that is not a usable mesh raises ``ValueError`` naming ``path`` and what is
+    wrong: cannot parse (trimesh's error), faces index missing vertices, no triangles, non-finite vertices."""
+    import errno
+
+    if not Path(path).is_file():
+        raise FileNotFoundError(errno.ENOENT, "mesh file not found", str(path))
+    try:
+        m = trimesh.load(path, force="mesh", process=False)
+    except IndexError as e:  # trimesh's OBJ reader indexes the vertex array with the face indices
+        raise ValueError(f"{path}: faces index missing vertices ({e})") from e
+    except Exception as e:  # trimesh raises many types (ValueError, KeyError, UnicodeDecodeError, ...)
+        raise ValueError(f"{path}: cannot parse: {type(e).__name__}: {e}") from e
     if not isinstance(m, trimesh.Trimesh) or len(m.faces) == 0:
         raise ValueError(f"{path}: no triangles in this mesh file")
+    faces = np.asarray(m.faces)
+    if faces.min() < 0 or faces.max() >= len(m.vertices):
+        raise ValueError(f"{path}: faces index missing vertices (indices {int(faces.min())}..{int(faces.max())}, "
+                         f"{len(m.vertices)} vertices)")
     if not np.isfinite(m.vertices).all():
         raise ValueError(f"{path}: mesh has non-finite vertices")
     return m
@@ -211,10 +244,46 @@ def _novel() -> list[CatalogueObject]:
                 rgba=_palette(rng.uniform()), extents=tuple(float(e) for e in m.extents),
             )
         )
-    return out
+    return out + [_family_object(f) for f in shape_families.family_objects()]
+
+
+def _family_object(f: shape_families.FamilyObject) -> CatalogueObject:
+    """A shape-family object as a ``compound`` catalogue object: its own size (no rescaling) and its
+    material volume (m^3) times the family density (kg/m^3), clipped to ``MASS_RANGE`` (kg)."""
+    mesh = shape_families.union_mesh(f.parts)
+    mass = float(np.clip(shape_families.material_volume(f.parts) * f.density, *MASS_RANGE))
+    return CatalogueObject(name=f.name, split="novel", kind="compound", parts=f.parts, mass=mass, rgba=f.rgba,
+                           extents=tuple(float(e) for e in mesh.extents))
+
+
+#: object families: the random_urdfs of ``seen``/``similar``, then those of ``novel`` (AP can be reported by family)
+NOVEL_FAMILIES = ("everyday", "primitive", *shape_families.FAMILIES)
+FAMILIES = ("random_urdf", *NOVEL_FAMILIES)
+_FAMILY_NAME = re.compile(r"(" + "|".join(shape_families.FAMILIES) + r")_\d{2}")
+
+
+def family_of(name: str) -> str:
+    """The family (one of ``FAMILIES``, or ``user`` for a folder's objects) of a catalogue object by name:
+    ``random_042`` -> ``random_urdf``, ``duck`` -> ``everyday``, ``proc_box_00`` -> ``primitive``,
+    ``mug_00`` -> ``mug``. Cheap (no mesh is loaded); an unknown name raises ``KeyError``."""
+    if re.fullmatch(r"random_\d{3}", name):
+        return "random_urdf"
+    if re.fullmatch(r"proc_(box|cylinder|capsule|sphere)_\d{2}", name):
+        return "primitive"
+    if name in {n for _, n in _EVERYDAY}:
+        return "everyday"
+    m = _FAMILY_NAME.fullmatch(name)
+    if m:
+        return m.group(1)
+    if name.startswith("user_"):
+        return "user"
+    raise KeyError(f"no catalogue object family for {name!r}")
 
 
 def _user_folder(path: Path) -> list[CatalogueObject]:
+    """The objects of the ``.urdf`` / ``.obj`` files under ``path`` (sizes as written, metres). A missing folder
+    raises ``FileNotFoundError``; a broken file (unparsable, no triangles, faces indexing missing vertices, a URDF
+    whose mesh file is missing) raises ``ValueError`` whose message starts with that file's path."""
     if not path.exists():
         raise FileNotFoundError(f"object folder {str(path)!r} does not exist")
     if not path.is_dir():
@@ -225,24 +294,35 @@ def _user_folder(path: Path) -> list[CatalogueObject]:
     out = []
     for f in files:
         name = f"user_{f.relative_to(path).with_suffix('').as_posix().replace('/', '_')}"
-        if f.suffix == ".urdf":
-            m = _urdf_mesh(f)
-            out.append(
-                CatalogueObject(
-                    name=name, split="user", kind="urdf", path=str(f), mass=_mass_from(m),
-                    rgba=_rgba_from_urdf(f), extents=tuple(float(e) for e in m.extents),
+        if f.suffix != ".urdf" and f.parent in urdf_stems:
+            continue
+        try:
+            if f.suffix == ".urdf":
+                m = _urdf_mesh(f)
+                out.append(
+                    CatalogueObject(
+                        name=name, split="user", kind="urdf", path=str(f), mass=_mass_from(m),
+                        rgba=_rgba_from_urdf(f), extents=tuple(float(e) for e in m.extents),
+                    )
                 )
-            )
-        elif f.parent not in urdf_stems:
-            raw = _load_obj(str(f))
-            lo, hi = raw.bounds
-            obj = CatalogueObject(
-                name=name, split="user", kind="mesh", path=str(f), scale=1.0,
-                offset=tuple(float(c) for c in (lo + hi) / 2), rgba=_palette(_unit_hash(name)),
-            )
-            m = obj.mesh()
-            ext = tuple(float(e) for e in m.extents)
-            out.append(CatalogueObject(**{**obj.__dict__, "mass": _mass_from(m), "extents": ext}))
+            else:
+                raw = _load_obj(str(f))
+                lo, hi = raw.bounds
+                obj = CatalogueObject(
+                    name=name, split="user", kind="mesh", path=str(f), scale=1.0,
+                    offset=tuple(float(c) for c in (lo + hi) / 2), rgba=_palette(_unit_hash(name)),
+                )
+                m = obj.mesh()
+                ext = tuple(float(e) for e in m.extents)
+                out.append(CatalogueObject(**{**obj.__dict__, "mass": _mass_from(m), "extents": ext}))
+        except FileNotFoundError as e:  # only a URDF's mesh can be missing: f itself was found by rglob
+            raise ValueError(f"{f}: mesh file referenced by {f.name} not found: {e.filename}") from e
+        except (ValueError, OSError) as e:  # a broken mesh (its message names it), bad numbers, unreadable
+            msg = str(e).strip("'\"")
+            raise ValueError(msg if msg.startswith(str(f)) else f"{f}: {msg}") from e
+        except RuntimeError as e:  # scipy's QhullError: the mass needs a convex hull with volume
+            first = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
+            raise ValueError(f"{f}: flat or degenerate mesh, no convex hull with volume ({first})") from e
     if not out:
         raise ValueError(f"object folder {str(path)!r} holds no .urdf or .obj files")
     return out
@@ -276,7 +356,11 @@ def get_object(name: str) -> CatalogueObject:
     novel = _novel_by_name()
     if name in novel:
         return novel[name]
-    raise KeyError(f"no catalogue object named {name!r}")
+    if name in _USER_OBJECTS:
+        return _USER_OBJECTS[name]
+    hint = " (objects of a folder are known by name once catalogue(folder) has loaded it)" if name.startswith(
+        "user_") else ""
+    raise KeyError(f"no catalogue object named {name!r}{hint}")
 
 
 def catalogue(source: str = "seen") -> list[CatalogueObject]:
@@ -286,4 +370,21 @@ def catalogue(source: str = "seen") -> list[CatalogueObject]:
     looks_like_path = "/" in source or "\\" in source or source.startswith(".") or Path(source).exists()
     if not looks_like_path:
         raise ValueError(f"objects={source!r}: expected one of {', '.join(SPLITS)} or a folder path")
-    return _user_folder(Path(source).expanduser())
+    objs = _user_folder(Path(source).expanduser())
+    _register_user_objects(objs)
+    return objs
+
+
+#: the objects of the user folders loaded in this process, by name: :func:`get_object` finds them there
+_USER_OBJECTS: dict[str, CatalogueObject] = {}
+
+
+def _register_user_objects(objs: list[CatalogueObject]) -> None:
+    """Make a folder's objects known to :func:`get_object` by name; a name that another folder's object already
+    holds is an error (the evaluation looks objects up by name)."""
+    for o in objs:
+        prev = _USER_OBJECTS.get(o.name)
+        if prev is not None and prev != o:
+            raise ValueError(f"object name {o.name!r} is taken by {prev.path} already, so {o.path} cannot have it; "
+                             "rename one of the files (names come from the path inside the folder)")
+    _USER_OBJECTS.update({o.name: o for o in objs})

@@ -35,13 +35,15 @@ import numpy as np
 
 from dyngrasp.geometry import intrinsics_from_fov, look_at, pose_to_matrix
 
-__all__ = ["build_test_scene", "TestSet", "scene_seed", "scene_fingerprint", "cache_root", "TEST_SPLITS",
-           "VAL_SPLIT", "FORMAT_VERSION", "render_clutter_scene"]
+__all__ = ["build_test_scene", "TestSet", "scene_seed", "scene_fingerprint", "cache_root", "folder_hash",
+           "TEST_SPLITS", "VAL_SPLIT", "USER_SPLIT", "FORMAT_VERSION", "render_clutter_scene"]
 
 TEST_SPLITS = ("seen", "similar", "novel")
 #: validation scenes for tuning (seen objects, env seed VAL_SEED + i, the test cameras): never the test scenes,
 #: never the training scenes (env seeds 10000 + i of :func:`dyngrasp.rngnet.data.build_dataset`)
 VAL_SPLIT = "val"
+#: the split of a user's folder of objects (``TestSet("user", objects=FOLDER)``), cached under the folder's hash
+USER_SPLIT = "user"
 VAL_SEED = 20_000
 FORMAT_VERSION = 1  # bump when the scene content changes: old cache files are then ignored
 WIDTH, HEIGHT, FOV_Y_DEG = 640, 360, 50.0
@@ -72,9 +74,9 @@ _SOURCES = ("sim.py", "core.py", "robot.py", "render.py", "camera.py", "config.p
 
 def scene_fingerprint() -> str:
     """Short hash of what defines the test scenes: the env sources (sim, robot, renderer, clutter task,
-    this module), ``clutter.yaml``, the object catalogue (``dyngrasp/objects.py``, ``geometry.py``), the pixel
-    convention (``pointcloud.py``) and the pybullet version. Cached scenes live under it, so edits there never pair
-    stale images with new meshes."""
+    this module), ``clutter.yaml``, the object catalogue (``dyngrasp/objects.py``, ``shape_families.py``,
+    ``geometry.py``), the pixel convention (``pointcloud.py``) and the pybullet version. Cached scenes live under
+    it, so edits there never pair stale images with new meshes."""
     import hashlib
     from importlib import metadata
 
@@ -84,8 +86,8 @@ def scene_fingerprint() -> str:
     h = hashlib.sha1(f"format {FORMAT_VERSION}; pybullet {metadata.version('pybullet')}".encode())
     here = Path(__file__).parent
     pkg = Path(dyngrasp.__file__).parent
-    for f in [here / s for s in _SOURCES] + [config_dir() / "clutter.yaml", pkg / "objects.py", pkg / "geometry.py",
-                                             pkg / "pointcloud.py"]:
+    for f in [here / s for s in _SOURCES] + [config_dir() / "clutter.yaml", pkg / "objects.py",
+                                             pkg / "shape_families.py", pkg / "geometry.py", pkg / "pointcloud.py"]:
         h.update(f.name.encode())
         h.update(f.read_bytes())
     return h.hexdigest()[:10]
@@ -116,16 +118,40 @@ def _camera_poses(rng: np.random.Generator, centre: np.ndarray, views: int) -> l
 
 
 def build_test_scene(split: str, scene_index: int, views: int = 4, width: int = WIDTH,
-                     height: int = HEIGHT) -> dict[str, Any]:
-    """Build test scene ``scene_index`` of ``split`` (``seen``/``similar``/``novel``); see the module doc."""
-    _check_split(split)
+                     height: int = HEIGHT, objects: str | os.PathLike | None = None) -> dict[str, Any]:
+    """Build test scene ``scene_index`` of ``split`` (``seen``/``similar``/``novel``/``val``; see the module doc),
+    or with ``objects`` (a folder of ``.urdf``/``.obj`` files) scene ``scene_index`` of that folder's split
+    ``user`` (:data:`USER_SPLIT`)."""
+    if objects is not None:
+        if split != USER_SPLIT:
+            raise ValueError(f"a folder of objects makes split {USER_SPLIT!r}, not {split!r}")
+    else:
+        _check_split(split)
     if views < 1:
         raise ValueError(f"views must be >= 1, got {views}")
     seed = scene_seed(split, scene_index)
-    objects = "seen" if split == VAL_SPLIT else split
-    scene = render_clutter_scene(objects, seed, lambda rng, centre: _camera_poses(rng, centre, views), width, height)
+    source = str(objects) if objects is not None else "seen" if split == VAL_SPLIT else split
+    scene = render_clutter_scene(source, seed, lambda rng, centre: _camera_poses(rng, centre, views), width, height)
     scene.update(split=split, index=int(scene_index))
     return scene
+
+
+def folder_hash(folder: str | os.PathLike) -> str:
+    """Short sha1 of a folder's content: every file's path inside it and its bytes (hidden files skipped), so a
+    cached scene of a folder is rebuilt when any mesh, URDF or texture changes."""
+    import hashlib
+
+    root = Path(folder).expanduser()
+    if not root.is_dir():
+        raise NotADirectoryError(f"objects={str(folder)!r} is not a folder of .urdf/.obj files")
+    h = hashlib.sha1()
+    for f in sorted(p for p in root.rglob("*") if p.is_file()):
+        rel = f.relative_to(root)
+        if any(part.startswith(".") for part in rel.parts):
+            continue
+        h.update(rel.as_posix().encode() + b"\0")
+        h.update(f.read_bytes())
+    return h.hexdigest()[:12]
 
 
 def render_clutter_scene(objects: str | list[str], seed: int,
@@ -198,7 +224,9 @@ class TestSet:
     """The first ``scenes`` test scenes of a split, generated on demand and cached as ``.npz``.
 
     ``root`` defaults to :func:`cache_root`; files live in ``root/testsets/v<FORMAT_VERSION>-<fingerprint>/<split>/``
-    (:func:`scene_fingerprint`: a code change that alters the scenes gets a fresh folder).
+    (:func:`scene_fingerprint`: a code change that alters the scenes gets a fresh folder). With ``objects`` (a
+    folder of ``.urdf``/``.obj`` files, split ``user``) the scenes are drawn from that folder, under
+    ``.../user-<folder_hash>/``: editing a file of the folder gets fresh scenes too.
     ``ts[i]`` returns the scene dict of scene ``i``; :meth:`prepare` builds all missing ones
     with a progress bar.
     """
@@ -206,14 +234,25 @@ class TestSet:
     __test__ = False  # not a pytest test class
 
     def __init__(self, split: str, root: str | Path | None = None, scenes: int = 30, views: int = 4,
-                 width: int = WIDTH, height: int = HEIGHT) -> None:
-        _check_split(split)
+                 width: int = WIDTH, height: int = HEIGHT, objects: str | os.PathLike | None = None) -> None:
+        if objects is None:
+            _check_split(split)
+        elif split != USER_SPLIT:
+            raise ValueError(f"a folder of objects makes split {USER_SPLIT!r}, not {split!r}")
         if scenes < 1:
             raise ValueError(f"scenes must be >= 1, got {scenes}")
         self.split, self.scenes, self.views, self.width, self.height = split, int(scenes), int(views), width, height
+        self.objects = None if objects is None else str(Path(objects).expanduser().resolve())
         base = Path(root).expanduser() if root is not None else cache_root()
-        self.fingerprint = scene_fingerprint()
-        self.dir = base / "testsets" / f"v{FORMAT_VERSION}-{self.fingerprint}" / split
+        code = scene_fingerprint()
+        leaf = split
+        if self.objects is not None:
+            from dyngrasp.objects import catalogue
+
+            catalogue(self.objects)  # checks every file, and names the objects for the judge (get_object)
+            leaf = f"{USER_SPLIT}-{folder_hash(self.objects)}"
+        self.fingerprint = code if self.objects is None else f"{code}/{leaf}"
+        self.dir = base / "testsets" / f"v{FORMAT_VERSION}-{code}" / leaf
 
     def __len__(self) -> int:
         return self.scenes
@@ -232,7 +271,7 @@ class TestSet:
                     return _from_npz(data)
             except (OSError, ValueError, KeyError, EOFError):
                 p.unlink(missing_ok=True)  # a truncated or stale file: rebuild it
-        scene = build_test_scene(self.split, i, self.views, self.width, self.height)
+        scene = build_test_scene(self.split, i, self.views, self.width, self.height, objects=self.objects)
         p.parent.mkdir(parents=True, exist_ok=True)
         tmp = p.with_name(f".{p.stem}.{os.getpid()}.tmp.npz")
         np.savez_compressed(tmp, **scene)

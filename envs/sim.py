@@ -21,6 +21,7 @@ import trimesh
 from pybullet_utils import bullet_client
 
 from dyngrasp.objects import CatalogueObject
+from dyngrasp.shape_families import MAX_PARTS
 
 __all__ = ["Sim", "ShapePart", "Contact"]
 
@@ -182,7 +183,8 @@ class Sim:
         return self._register(name, uid)
 
     def create_object(self, name: str, obj: CatalogueObject, position, quat=(0, 0, 0, 1)) -> int:
-        """Spawn a catalogue object with its mass and friction; body frame = the object's frame."""
+        """Spawn a catalogue object with its mass and friction; body frame = the object's frame. A ``compound``
+        is one rigid body with one convex collision (and visual) shape per part."""
         c = self.client
         if obj.kind == "urdf":
             uid = c.loadURDF(obj.path, list(position), list(quat))
@@ -190,7 +192,9 @@ class Sim:
                 c.changeDynamics(uid, link, lateralFriction=obj.friction)
             return self._register(name, uid)
         off = [-o for o in obj.offset]
-        if obj.kind == "mesh":
+        if obj.kind == "compound":
+            col, vis = self._compound_shapes(obj)
+        elif obj.kind == "mesh":
             scale = [obj.scale] * 3
             col = c.createCollisionShape(pb.GEOM_MESH, fileName=obj.path, meshScale=scale, collisionFramePosition=off)
             vis = c.createVisualShape(pb.GEOM_MESH, fileName=obj.path, meshScale=scale, rgbaColor=list(obj.rgba),
@@ -203,10 +207,40 @@ class Sim:
         if col < 0:
             raise ValueError(f"pybullet could not build a collision shape for object {obj.name!r} ({obj.path})")
         uid = c.createMultiBody(obj.mass, col, vis, list(position), list(quat))
+        if obj.kind == "compound":  # createVisualShapeArray takes no colour: set it on all the parts at once
+            c.changeVisualShape(uid, -1, rgbaColor=list(obj.rgba))
         # resting objects may sleep (they wake when anything awake touches them): halves clutter's cost
         c.changeDynamics(uid, -1, lateralFriction=obj.friction, spinningFriction=0.002, rollingFriction=0.0002,
                          restitution=0.05, activationState=pb.ACTIVATION_STATE_ENABLE_SLEEPING)
         return self._register(name, uid)
+
+    def _compound_shapes(self, obj: CatalogueObject) -> tuple[int, int]:
+        """Collision and visual shape arrays of a ``compound`` object: one convex shape per part, posed in
+        the body frame (m, quaternion x, y, z, w). The centre of mass stays at the body origin."""
+        if not 0 < len(obj.parts) <= MAX_PARTS:  # pybullet silently drops shapes past the 16th of an array
+            raise ValueError(f"compound object {obj.name!r} has {len(obj.parts)} parts; 1 to {MAX_PARTS} fit a body")
+        types, radii, halves, lengths = [], [], [], []
+        for kind, dims, _, _ in obj.parts:
+            if kind == "box":
+                types.append(pb.GEOM_BOX)
+                radii.append(0.0)
+                halves.append([d / 2 for d in dims])
+                lengths.append(0.0)
+            elif kind == "cylinder":
+                types.append(pb.GEOM_CYLINDER)
+                radii.append(float(dims[0]))
+                halves.append([0.0, 0.0, 0.0])
+                lengths.append(float(dims[1]))
+            else:
+                raise ValueError(f"compound object {obj.name!r}: unknown part kind {kind!r} (box or cylinder)")
+        pos = [list(p[2]) for p in obj.parts]
+        orn = [list(p[3]) for p in obj.parts]
+        c = self.client
+        col = c.createCollisionShapeArray(shapeTypes=types, radii=radii, halfExtents=halves, lengths=lengths,
+                                          collisionFramePositions=pos, collisionFrameOrientations=orn)
+        vis = c.createVisualShapeArray(shapeTypes=types, radii=radii, halfExtents=halves, lengths=lengths,
+                                       visualFramePositions=pos, visualFrameOrientations=orn)
+        return col, vis
 
     def remove_body(self, name: str) -> None:
         uid = self._bodies.pop(name)

@@ -102,6 +102,24 @@ def test_user_errors_exit_2(capsys):
     assert "nokey" in capsys.readouterr().err
 
 
+def test_a_broken_object_folder_exits_2(tmp_path, capsys):
+    """``--set objects=FOLDER`` with a broken mesh: one line naming the file, exit 2, before any episode runs."""
+    (tmp_path / "good.obj").write_text("v 0 0 0\nv 0.05 0 0\nv 0 0.04 0\nv 0 0 0.03\nf 1 3 2\nf 1 2 4\nf 1 4 3\n"
+                                       "f 2 3 4\n")
+    (tmp_path / "broken.obj").write_text("v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 99\n")
+    assert main(["bench", "--env", "ConveyorGrasp-v0", "--policy", "idle", "--set", f"objects={tmp_path}",
+                 *FAST]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "Traceback" not in err[0]
+    assert err[0].startswith(f"dyngrasp: error: {tmp_path / 'broken.obj'}: faces index missing vertices")
+    assert main(["bench", "--env", "ConveyorGrasp-v0", "--policy", "idle", "--set",
+                 f"objects={tmp_path / 'nope'}", *FAST]) == 2
+    assert "nope' does not exist" in capsys.readouterr().err
+    (tmp_path / "broken.obj").unlink()
+    assert main(["bench", "--env", "ConveyorGrasp-v0", "--policy", "idle", "--episodes", "1", "--set",
+                 f"objects={tmp_path}", *FAST]) == 0  # the good one alone runs
+
+
 def test_module_entry_point_and_lazy_imports():
     code = ("import sys, dyngrasp.app.cli, dyngrasp.app.bench, dyngrasp.evaluation; "
             "bad = [m for m in ('pybullet', 'envs', 'policies', 'matplotlib') if m in sys.modules]; "

@@ -180,12 +180,21 @@ def test_detector_bad_input_and_empty_frame(tmp_path):
     _tiny_checkpoint(path)
     det = RNGNetDetector(checkpoint=path, num_centers=8, patch_size=16)
     d, rgb = _scene()
-    with pytest.raises(ValueError, match="NaN"):
-        det.detect(RGBDFrame(rgb, np.where(d > 0.68, np.nan, d).astype(np.float32), K, np.eye(4)))
+    holes = d > 0.68
+    with pytest.warns(RuntimeWarning, match=f"depth: {int(holes.sum())} NaN/inf pixels of {d.size}"):
+        f_nan = RGBDFrame(rgb, np.where(holes, np.nan, d).astype(np.float32), K, np.eye(4))
+    g_nan, g_zero = det.detect(f_nan), det.detect(RGBDFrame(rgb, np.where(holes, 0.0, d).astype(np.float32), K,
+                                                            np.eye(4)))
+    assert len(g_nan) == len(g_zero) and np.array_equal(g_nan.translations, g_zero.translations)
+    late = RGBDFrame(rgb, d, K, np.eye(4))
+    late.depth = np.where(holes, np.inf, d).astype(np.float32)  # replaced after construction: the same rule
+    with pytest.warns(RuntimeWarning, match="NaN/inf pixels"):
+        g_late = det.detect(late)
+    assert np.array_equal(g_late.scores, g_zero.scores) and np.isinf(late.depth).any()  # the frame is not changed
     empty = det.detect(RGBDFrame(rgb, np.zeros_like(d), K, np.eye(4)))
     assert isinstance(empty, GraspSet) and len(empty) == 0
     with pytest.raises(ValueError, match="center_mode"):
-        RNGNetDetector(checkpoint=path, center_mode="heatmap")
+        RNGNetDetector(checkpoint=path, center_mode="saliency")
     g = det.detect(RGBDFrame(rgb, d, K, np.eye(4)))
     assert g.frame == "camera" and np.isfinite(g.scores).all() and (g.widths <= PANDA.max_width + 1e-9).all()
 
@@ -347,6 +356,40 @@ def test_fine_tuning_starts_from_the_init_checkpoint(tmp_path):
                           init=str(init)), progress=False)
 
 
+def test_distillation_matches_the_teacher_and_takes_its_anchors(tmp_path):
+    """With distill_weight 1 the student learns only the teacher's outputs: its distillation loss falls, it keeps
+    the teacher's anchors, and the card names the teacher."""
+    _fake_dataset(tmp_path)
+    from dyngrasp.rngnet.sampler import SamplerConfig
+    from dyngrasp.rngnet.targets import distill_loss
+
+    teacher = tmp_path / "teacher.pt"
+    _tiny_checkpoint(teacher, seed=5)
+    _, ck_t = load_checkpoint(teacher)
+    cfg = TrainConfig(str(tmp_path), str(tmp_path / "kd"), steps=30, images=1, per_image=8, warmup=1, lr=3e-3,
+                      log_every=5, threads=1, model=ModelConfig(width=8, embed=32),
+                      sampler=SamplerConfig(patch_size=16), teacher=str(teacher), distill_weight=1.0)
+    train(cfg, progress=False)
+    net, ck = load_checkpoint(tmp_path / "kd" / "model.pt")
+    assert ck["teacher"] == str(teacher) and torch.equal(ck["gamma"], ck_t["gamma"])
+    rows = (tmp_path / "kd" / "log.csv").read_text().strip().splitlines()
+    col = rows[0].split(",").index("distill")
+    kd = [float(r.split(",")[col]) for r in rows[1:]]
+    assert kd[-1] < kd[0]
+    # the loss itself: zero gap on identical outputs' regressions, and it rises with a wrong student
+    t_out = {"theta_logits": torch.tensor([[4.0, -4.0]]), "theta_offsets": torch.zeros(1, 2),
+             "log_widths": torch.zeros(1, 2), "anchor_logits": torch.tensor([[4.0, -4.0, -4.0]]),
+             "anchor_offsets": torch.zeros(1, 3, 3)}
+    same, _ = distill_loss(t_out, t_out)
+    wrong, _ = distill_loss({**t_out, "theta_logits": -t_out["theta_logits"],
+                             "anchor_logits": -t_out["anchor_logits"]}, t_out)
+    assert wrong > same
+    with pytest.raises(ValueError, match="distill_weight"):
+        train(TrainConfig(str(tmp_path), str(tmp_path / "kd2"), steps=1, images=1, per_image=4, threads=1,
+                          model=ModelConfig(width=8, embed=32), sampler=SamplerConfig(patch_size=16),
+                          teacher=str(teacher), distill_weight=1.5), progress=False)
+
+
 def test_panda_label_protocol_rescores_with_pads_and_drops_hand_collisions():
     """The panda protocol's training labels: the pad-model mu, and no grasp whose hand body hits a neighbour."""
     from dyngrasp.objects import get_object
@@ -393,6 +436,47 @@ def test_detect_command_writes_json_and_overlay(tmp_path):
     bad = list(args)
     bad[bad.index("--depth") + 1] = str(tmp_path / "missing.png")
     assert main(bad) == 2
+
+
+def test_detect_command_reads_nan_holes_in_npy_depth_as_no_reading(tmp_path, capsys):
+    """A ``.npy`` depth in metres with NaN / inf holes (ROS float depth): the same grasps as with zeros there, and
+    one warning line that counts them; a negative depth is a user error (exit 2)."""
+    import json
+
+    import cv2
+
+    from dyngrasp.app.cli import main
+
+    path = tmp_path / "m.pt"
+    _tiny_checkpoint(path)
+    d, rgb = _scene()
+    cv2.imwrite(str(tmp_path / "rgb.png"), rgb)
+    holes = np.zeros(d.shape, bool)
+    holes[100:140, 200:260] = True
+    holes[0, :] = True
+    nan = np.where(holes, np.nan, d).astype(np.float32)
+    nan[0, :5] = np.inf
+    np.save(tmp_path / "nan.npy", nan)
+    np.save(tmp_path / "zero.npy", np.where(holes, 0.0, d).astype(np.float32))
+    np.save(tmp_path / "neg.npy", np.where(holes, -1.0, d).astype(np.float32))
+
+    def run(depth: str) -> tuple[int, str, list]:
+        out = tmp_path / depth / "g.json"
+        rc = main(["detect", "--rgb", str(tmp_path / "rgb.png"), "--depth", str(tmp_path / f"{depth}.npy"),
+                   "--fx", "386", "--fy", "386", "--cx", "320", "--cy", "180", "--checkpoint", str(path),
+                   "--num-centers", "8", "--out", str(out)])
+        err = capsys.readouterr().err
+        return rc, err, json.loads(out.read_text())["grasps"] if rc == 0 else []
+
+    rc, err, g_nan = run("nan")
+    assert rc == 0
+    assert err.strip().splitlines() == [f"dyngrasp: warning: depth image {tmp_path / 'nan.npy'}: {int(holes.sum())} "
+                                        f"NaN/inf pixels of {d.size} treated as no reading (0)"]
+    rc, err, g_zero = run("zero")
+    assert rc == 0 and "warning" not in err
+    assert g_nan == g_zero and len(g_nan) > 0
+    rc, err, _ = run("neg")
+    assert rc == 2 and "negative" in err and "neg.npy" in err
 
 
 # ---------------------------------------------------------------------------- fast pre/post-processing, denoising

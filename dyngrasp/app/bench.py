@@ -31,7 +31,7 @@ import yaml
 from ..evaluation.stats import summarize
 from ..executors import EXECUTORS, ExecutorError, WorkerDied, run_jobs
 from ..registry import OptionError
-from .jobs import EpisodeJob, JobError, check_env_id, compute_summary, run_episode
+from .jobs import EpisodeJob, JobError, check_env_id, check_objects, compute_summary, run_episode
 
 __all__ = [
     "BenchError",
@@ -303,13 +303,16 @@ def run_options_from_args(args: argparse.Namespace) -> RunOptions:
     return RunOptions(args.executor, args.workers, args.address, args.threads, stream, args.resume)
 
 
-def _check_request(env_id: str, policy_name: str, policy_options: dict[str, Any] | None) -> None:
-    """Unknown envs, policies and policy options fail here, before any worker starts."""
+def _check_request(env_id: str, policy_name: str, policy_options: dict[str, Any] | None,
+                   overrides: dict[str, Any] | None = None) -> None:
+    """Unknown envs, policies and policy options, and an ``objects`` override that is neither a split nor a
+    loadable folder (:func:`~dyngrasp.app.jobs.check_objects`), fail here, before any worker starts."""
     import policies
 
     try:
         check_env_id(env_id)
         policies.POLICIES.options(policy_name, policy_options)
+        check_objects(overrides)
     except (JobError, OptionError) as e:
         raise BenchError(str(e)) from None
 
@@ -372,7 +375,7 @@ def run_episodes(
     run = run or RunOptions()
     overrides = dict(overrides or {})
     policy_options = dict(policy_options or {})
-    _check_request(env_id, policy_name, policy_options)
+    _check_request(env_id, policy_name, policy_options, overrides)
     t0 = time.perf_counter()
     jobs = [EpisodeJob(env_id, seed + i, policy_name, policy_options, overrides, run.threads,
                        video if (video and i == 0) else None, render=bool(video)) for i in range(episodes)]

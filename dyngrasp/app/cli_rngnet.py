@@ -10,6 +10,8 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import sys
+import warnings
 from pathlib import Path
 from typing import Any
 
@@ -25,7 +27,7 @@ class UserError(ValueError):
 
 
 def add_parsers(sub: Any, positive_int: Any) -> None:
-    """Register ``data``, ``train`` and ``detect`` on the main parser's sub-parsers."""
+    """Register ``data``, ``train``, ``train-heatmap`` and ``detect`` on the main parser's sub-parsers."""
     d = sub.add_parser("data", help="RNGNet training data (rendered scenes of seen objects with grasp labels)")
     dsub = d.add_subparsers(dest="data_command", required=True)
     db = dsub.add_parser("build", help="render and label training scenes into shards (resumes)")
@@ -66,12 +68,33 @@ def add_parsers(sub: Any, positive_int: Any) -> None:
                    help="fine-tune: start from this model.pt's weights and learned anchors (no anchor shifting)")
     t.add_argument("--stereo", type=float, default=0.0, metavar="P",
                    help="chance that a training image passes through the active-stereo camera model (default 0)")
+    t.add_argument("--teacher", default=None, metavar="MODEL_PT",
+                   help="distil this model.pt (or shipped name, e.g. panda) into the network being trained: the loss "
+                        "mixes the labels with the teacher's outputs, and the teacher's anchors are kept")
+    t.add_argument("--distill-weight", type=float, default=0.5,
+                   help="with --teacher: the share of the distillation loss in [0, 1] (default 0.5)")
     t.add_argument("--quality-targets", action="store_true",
                    help="anchor cells learn their label's quality 0.2/mu (quality focal loss) instead of 0/1")
     t.add_argument("--no-progress", action="store_true")
+    h = sub.add_parser("train-heatmap", help="train the grasp-heatmap network of center_mode=heatmap on a dataset "
+                                             "folder (checkpoints, --resume, CSV log, loss PNG)")
+    h.add_argument("--data", required=True, help="dataset folder of `dyngrasp data build`")
+    h.add_argument("--out", required=True, help="run folder (heatmap.pt, log.csv, loss.png, summary.json)")
+    h.add_argument("--steps", type=positive_int, default=4000)
+    h.add_argument("--batch", type=positive_int, default=8, help="images per step")
+    h.add_argument("--lr", type=float, default=2e-3)
+    h.add_argument("--width", type=positive_int, default=16, help="channels of the first stage (default 16)")
+    h.add_argument("--stride", type=positive_int, default=4, help="the network works at 1/stride resolution")
+    h.add_argument("--val-images", type=positive_int, default=50, help="the last images, held out (default 50)")
+    h.add_argument("--max-minutes", type=float, default=None, help="stop (and checkpoint) after this wall time")
+    h.add_argument("--seed", type=int, default=0)
+    h.add_argument("--threads", type=positive_int, default=2, help="torch threads (default 2)")
+    h.add_argument("--resume", action="store_true", help="continue from OUT/heatmap.pt")
+    h.add_argument("--no-progress", action="store_true")
     x = sub.add_parser("detect", help="run RNGNet on your own RGB-D images; writes grasps JSON and an overlay PNG")
     x.add_argument("--rgb", required=True, help="RGB image (PNG/JPG)")
-    x.add_argument("--depth", required=True, help="depth image: 16-bit PNG (units set by --depth-scale) or .npy (m)")
+    x.add_argument("--depth", required=True, help="depth image: 16-bit PNG (units set by --depth-scale) or .npy (m); "
+                        "0, NaN or inf: no reading")
     for k in ("fx", "fy", "cx", "cy"):
         x.add_argument(f"--{k}", type=float, required=True, help="intrinsics (pixels)")
     x.add_argument("--depth-scale", type=float, default=0.001, help="metres per depth unit (default 0.001: mm)")
@@ -146,7 +169,10 @@ def train_cmd(args: argparse.Namespace) -> int:
     cfg = TrainConfig(args.data, args.out, steps=args.steps, images=args.images, per_image=args.per_image,
                       lr=args.lr, seed=args.seed, bf16=args.bf16, max_minutes=args.max_minutes, model=model,
                       sampler=sampler, threads=args.threads, init=args.init,
-                      quality_targets=args.quality_targets)
+                      quality_targets=args.quality_targets, teacher=args.teacher,
+                      distill_weight=args.distill_weight)
+    if not 0.0 <= args.distill_weight <= 1.0:
+        raise UserError(f"--distill-weight is a share in [0, 1], got {args.distill_weight}")
     if args.init and not Path(args.init).is_file():
         raise UserError(f"--init {args.init}: no such checkpoint")
     res = train(cfg, resume=args.resume, progress=not args.no_progress)
@@ -155,7 +181,28 @@ def train_cmd(args: argparse.Namespace) -> int:
     return 0
 
 
+def train_heatmap_cmd(args: argparse.Namespace) -> int:
+    from ..rngnet.heatmap import HeatmapConfig
+    from ..rngnet.heatmap_train import HeatmapTrainConfig, train_heatmap
+
+    if not Path(args.data).is_dir():
+        raise UserError(f"--data {args.data}: no such folder")
+    cfg = HeatmapTrainConfig(args.data, args.out, steps=args.steps, batch=args.batch, lr=args.lr,
+                             val_images=args.val_images, max_minutes=args.max_minutes, seed=args.seed,
+                             threads=args.threads, model=HeatmapConfig(stride=args.stride, width=args.width))
+    res = train_heatmap(cfg, resume=args.resume, progress=not args.no_progress)
+    print(f"train-heatmap  {res['steps']} steps in {res['minutes']:.1f} min; held-out loss {res['val_loss']:.4f}, "
+          f"label recall of {res['recall_centres']} centres at {100 * res['recall_radius_m']:.0f} cm "
+          f"{100 * res['val_recall']:.1f} %; wrote {args.out}/heatmap.pt")
+    return 0
+
+
 def _read_depth(path: str, scale: float) -> np.ndarray:
+    """The depth image at ``path`` in metres (float32, 0 = no reading): a ``.npy`` in metres or an image read
+    unchanged and multiplied by ``scale`` (m per unit). NaN and +-inf pixels (ROS float depth) become 0 with one
+    warning line on stderr that counts them; negative depth is a :class:`UserError`."""
+    from ..geometry import depth_no_reading
+
     if path.endswith(".npy"):
         d = np.load(path).astype(np.float32)
     else:
@@ -167,8 +214,13 @@ def _read_depth(path: str, scale: float) -> np.ndarray:
         if raw.ndim != 2:
             raise UserError(f"depth image {path} has {raw.shape[2]} channels; expected one (16-bit PNG)")
         d = raw.astype(np.float32) * np.float32(scale)
-    if not np.isfinite(d).all():
-        raise UserError(f"depth image {path} holds NaN or inf values")
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        d = depth_no_reading(d, f"depth image {path}")
+    for w in caught:
+        print(f"dyngrasp: warning: {w.message}", file=sys.stderr)
+    if (d < 0).any():
+        raise UserError(f"depth image {path} holds negative values; use 0 (or NaN) for pixels without a reading")
     return d
 
 
@@ -228,4 +280,4 @@ def draw_grasps(rgb: np.ndarray, grasps: Any, K: np.ndarray, top: int = 10) -> n
     return img
 
 
-COMMANDS = {"data": data_build, "train": train_cmd, "detect": detect_cmd}
+COMMANDS = {"data": data_build, "train": train_cmd, "train-heatmap": train_heatmap_cmd, "detect": detect_cmd}

@@ -2,6 +2,7 @@
 :mod:`dyngrasp.evaluation`, wired to the scenes of :mod:`envs.datasets`).
 
     dyngrasp eval-ap --detector rngnet --split all --scenes 30 --out out/ap.json
+    dyngrasp eval-ap --detector heuristic --objects my_objects/ --scenes 10 --per-object
 """
 
 from __future__ import annotations
@@ -26,16 +27,26 @@ from .io import stdout_to_stderr, write_json
 from .jobs import JobError, pin_threads
 from .scene_sources import CachedTestScenes
 
-__all__ = ["add_parser", "eval_ap_command", "format_ap"]
+__all__ = ["add_parser", "eval_ap_command", "format_ap", "format_per_object"]
 
 
 def add_parser(sub: Any, _positive_int: Any) -> None:
     """Register ``eval-ap`` on the main parser's sub-parsers."""
     ap = sub.add_parser("eval-ap", help="GraspNet-style AP of a grasp detector on the cached RGB-D test scenes")
     ap.add_argument("--detector", required=True, choices=list(DETECTORS), help="detector")
-    ap.add_argument("--split", default="seen", choices=["seen", "similar", "novel", "all", "val"],
-                    help="test split, or val: seen-object validation scenes for tuning (not test scenes)")
+    ap.add_argument("--split", default=None, choices=["seen", "similar", "novel", "all", "val"],
+                    help="test split (default seen), or val: seen-object validation scenes for tuning (not test "
+                         "scenes)")
+    ap.add_argument("--objects", default=None, metavar="FOLDER",
+                    help="score on your own objects instead of a split: a folder of .urdf/.obj files (as the envs' "
+                         "objects=PATH takes); its test scenes are generated deterministically and cached under "
+                         "the folder's content hash, its labels (for the oracle) built on demand and cached")
+    ap.add_argument("--per-object", action="store_true",
+                    help="also print the AP of every object over the images it appears in, worst first (and by "
+                         "shape family where the split has families); the JSON always has them")
     ap.add_argument("--scenes", type=_positive_int, default=30, help="scenes per split (default 30, 4 views each)")
+    ap.add_argument("--views", type=_positive_int, default=4,
+                    help="camera views per scene (default 4, the published test set's; fewer are quicker)")
     ap.add_argument("--seed", type=int, default=0, help="detector seed (random, heuristic)")
     ap.add_argument("--out", help="write the result (JSON) here")
     ap.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -80,6 +91,59 @@ def format_ap(res: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
+def format_per_object(res: dict[str, Any], limit: int | None = None) -> str:
+    """Table of a result's per-object AP (percent, over the images each object appears in), worst first, then
+    the per-family table when the split has families; ``limit``: only the worst that many objects."""
+    rows = res["per_object"][:limit] if limit else res["per_object"]
+    fam = any("family" in r for r in rows)
+    head = f"{'object':<28} {'family' if fam else '':<12} {'images':>6} {'AP':>6} {'AP0.8':>6} {'AP0.4':>6}"
+    lines = [f"per object, worst first ({len(rows)} of {len(res['per_object'])}):", head, "-" * len(head)]
+    for r in rows:
+        lines.append(f"{r['name']:<28} {r.get('family', ''):<12} {r['images']:>6} {r['AP']:>6.2f} "
+                     f"{r['AP0.8']:>6.2f} {r['AP0.4']:>6.2f}")
+    if res.get("per_family"):
+        head = f"{'family':<16} {'objects':>7} {'images':>6} {'AP':>6} {'AP0.8':>6} {'AP0.4':>6}"
+        lines += ["", "per family, worst first:", head, "-" * len(head)]
+        for r in res["per_family"]:
+            lines.append(f"{r['family']:<16} {r['objects']:>7} {r['images']:>6} {r['AP']:>6.2f} {r['AP0.8']:>6.2f} "
+                         f"{r['AP0.4']:>6.2f}")
+    return "\n".join(lines)
+
+
+def _objects_and_split(args: argparse.Namespace) -> tuple[str | None, str, str | None]:
+    """The folder of ``--objects`` (absolute; checked: every file loads), the split to score and the folder's
+    content hash; without ``--objects``: ``(None, --split or seen, None)``."""
+    if args.objects is None:
+        return None, args.split or "seen", None
+    if args.split is not None:
+        raise BenchError("give --objects or --split, not both: a folder of objects is its own split ('user')")
+    from pathlib import Path
+
+    from envs.datasets import USER_SPLIT, folder_hash
+
+    from ..objects import catalogue
+
+    folder = str(Path(args.objects).expanduser().resolve())
+    try:
+        with stdout_to_stderr():
+            catalogue(folder)  # every file loads, or a clear error that names the file
+        digest = folder_hash(folder)
+    except (OSError, ValueError) as e:
+        raise BenchError(str(e)) from None
+    return folder, USER_SPLIT, digest
+
+
+def _build_folder_labels(folder: str, args: argparse.Namespace) -> None:
+    """The oracle poses its objects' labels: build the folder's missing ones first (cached, so a second run or an
+    interrupted one goes on where it stopped), with a progress bar."""
+    from ..labels.build import build_labels
+
+    summary = build_labels(folder, workers=max(1, int(args.workers or 1)), progress=not args.no_progress)
+    if summary["errors"]:
+        name, error = summary["errors"][0]
+        raise BenchError(f"labels of {name} could not be built: {error}")
+
+
 @dataclass(frozen=True)
 class APJob:
     """One test scene of an AP run: the detector (name, options, seed, hand filter, torch threads), the scene
@@ -96,6 +160,8 @@ class APJob:
     depth_noise: float
     sensor: str
     threads: int = 1
+    objects: str | None = None
+    views: int = 4
 
     def spec(self) -> str:
         """What the worker's detector depends on, as text."""
@@ -134,7 +200,7 @@ def run_ap_job(job: APJob) -> dict[str, Any]:
 
     det, config = _detector(job)
     with stdout_to_stderr():  # PyBullet's banner, when the scene is built on first use
-        scene = CachedTestScenes().scene_set(job.split, job.scenes)[job.index]
+        scene = CachedTestScenes(views=job.views, objects=job.objects).scene_set(job.split, job.scenes)[job.index]
     rec = scene_record(det, scene, job.split, job.index, protocol=job.protocol, depth_noise=job.depth_noise,
                        sensor=job.sensor)
     return {**rec, "detector_config": config}
@@ -162,18 +228,22 @@ def eval_ap_command(args: argparse.Namespace) -> int:
         opts = asdict(DETECTORS.options(args.detector, opts))  # bad options fail here, before any worker starts
     except OptionError as e:
         raise BenchError(str(e)) from None
-    source = CachedTestScenes()
+    objects, split, folder = _objects_and_split(args)
+    source = CachedTestScenes(views=args.views, objects=objects)
     try:
-        splits = source.splits(args.split)
+        splits = source.splits(split)
     except ValueError as e:
         raise BenchError(str(e)) from None
+    if objects is not None and args.detector == "oracle":
+        _build_folder_labels(objects, args)
     jobs = [APJob(args.detector, opts, args.seed, bool(args.hand_filter), s, i, args.scenes, args.protocol,
-                  float(args.depth_noise), args.sensor, args.threads) for s in splits for i in range(args.scenes)]
+                  float(args.depth_noise), args.sensor, args.threads, objects, args.views)
+            for s in splits for i in range(args.scenes)]
     name = args.detector + ("+hand" if args.hand_filter else "")
     header = {"command": "eval-ap", **{k: v for k, v in asdict(jobs[0]).items() if k not in ("split", "index")},
-              "split": args.split}
+              "split": split, **({"objects_hash": folder} if folder else {})}
     run = run_options_from_args(args)
-    bar = tqdm(total=len(jobs), desc=f"AP {name} {args.split}", unit="scene", disable=args.no_progress,
+    bar = tqdm(total=len(jobs), desc=f"AP {name} {split}", unit="scene", disable=args.no_progress,
                file=sys.stderr, dynamic_ncols=True)
     done: list[float] = []
 
@@ -188,10 +258,12 @@ def eval_ap_command(args: argparse.Namespace) -> int:
         bar.close()
     config = same_across_workers([r.pop("detector_config") for r in records], "detector configuration")
     sets = {s: source.scene_set(s, args.scenes) for s in splits}
-    res = split_summary(name, args.split, records, sets, protocol=args.protocol, depth_noise=float(args.depth_noise),
-                        sensor=args.sensor)
+    res = split_summary(name, split, records, sets, protocol=args.protocol, depth_noise=float(args.depth_noise),
+                        sensor=args.sensor, family=None if objects is not None else source.family)
     res["detector_config"] = config
-    if args.split == "all":
+    if objects is not None:
+        res["objects"] = {"folder": objects, "hash": folder, "count": len(res["per_object"])}
+    if split == "all":
         res["per_split"] = []
         for sp in splits:
             rows = [r for r in res["per_scene"] if r["split"] == sp]
@@ -201,6 +273,8 @@ def eval_ap_command(args: argparse.Namespace) -> int:
     res["run"] = {**asdict(info), "wall_time_s": time.perf_counter() - t0}
     res["wall_time_s"] = res["run"]["wall_time_s"]
     print(format_ap(res))
+    if args.per_object:
+        print(format_per_object(res))
     if args.out:
         write_json(args.out, res)
         print(f"wrote {args.out}")

@@ -25,8 +25,8 @@ from typing import Any
 from .io import stdout_to_stderr
 from .track_eval import TrackingEval
 
-__all__ = ["EpisodeJob", "run_episode", "make_env", "check_env_id", "JobError", "MAX_VIDEO_FRAMES", "CLUTTER_KEYS",
-           "pin_threads",
+__all__ = ["EpisodeJob", "run_episode", "make_env", "check_env_id", "check_objects", "JobError", "MAX_VIDEO_FRAMES",
+           "CLUTTER_KEYS", "pin_threads",
            "compute_summary", "STAGES"]
 
 MAX_VIDEO_FRAMES = 600
@@ -82,6 +82,23 @@ def check_env_id(env_id: str) -> None:
 
     if env_id not in envs.ENV_IDS:
         raise JobError(f"unknown env {env_id!r}; valid envs: {', '.join(envs.ENV_IDS)}")
+
+
+def check_objects(overrides: dict[str, Any] | None) -> None:
+    """Raise :class:`JobError` when the ``objects`` override is neither a catalogue split nor a folder the
+    catalogue can load (a missing or empty folder, a broken mesh: the message names the file). Loads the folder's
+    meshes once, in this process, so that a bad one fails before any worker starts."""
+    src = (overrides or {}).get("objects")
+    if not isinstance(src, str):
+        return  # the default, or a non-string the env's configuration check refuses
+    from ..objects import SPLITS, catalogue
+
+    if src in SPLITS:
+        return
+    try:
+        catalogue(src)
+    except (ValueError, OSError) as e:
+        raise JobError(str(e).strip("'\"")) from None
 
 
 def make_env(env_id: str, overrides: dict[str, Any] | None = None, render_mode: str | None = None) -> Any:

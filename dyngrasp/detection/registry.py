@@ -62,10 +62,11 @@ class RNGNetOptions:
     checkpoint: str | None = field(default=None, metadata={"help": "model.pt or panda | panda-fast | panda-fast-64"})
     num_centers: int = field(default=48, metadata={"range": (1, 4096), "help": "patches per frame"})
     patch_size: int | None = field(default=None, metadata={"range": (8, 512), "help": "S (None: the checkpoint's)"})
-    center_mode: Literal["auto", "uniform", "fps"] = "auto"
+    center_mode: Literal["auto", "uniform", "fps", "heatmap"] = "auto"
     top_k: int = field(default=10, metadata={"range": (1, 1000), "help": "anchor cells per patch"})
     collision_check: bool = True
     nms: bool = True
+    heatmap: str | None = field(default=None, metadata={"help": "center_mode=heatmap: heatmap.pt or panda"})
     backend: str = field(default="auto", metadata={"help": "auto | eager | channels-last | bf16 | torchscript | "
                                                            "torchscript-bf16 | onnx | onnx-int8"})
     max_grasps: int | None = field(default=300, metadata=_N)

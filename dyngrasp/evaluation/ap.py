@@ -59,8 +59,9 @@ from ..grasps import GraspSet
 from .protocols import DEFAULT_PROTOCOL, Protocol, get_protocol, judge
 from .scene_models import object_models, scene_geometry
 
-__all__ = ["MU_LIST", "TOP_K", "TOP_K_PER_OBJECT", "MAX_WIDTH", "NMS_TRANSLATION", "NMS_ROTATION", "eval_image",
-           "grasp_scores", "precision_at_k", "summarize_accuracy"]
+__all__ = ["MU_LIST", "TOP_K", "TOP_K_PER_OBJECT", "MAX_WIDTH", "NMS_TRANSLATION", "NMS_ROTATION",
+           "MIN_VISIBLE_PIXELS", "eval_image", "visible_objects", "grasp_scores", "precision_at_k",
+           "summarize_accuracy", "summarize_object_accuracy"]
 
 MU_LIST = (0.2, 0.4, 0.6, 0.8, 1.0, 1.2)  # friction coefficients, columns of the accuracy array
 TOP_K = 50  # P@k for k = 1..TOP_K; at most ~TOP_K grasps per image are evaluated
@@ -68,6 +69,8 @@ TOP_K_PER_OBJECT = 10
 MAX_WIDTH = 0.10  # m, widths are clipped to [0, MAX_WIDTH]
 NMS_TRANSLATION = 0.03  # m
 NMS_ROTATION = np.deg2rad(30.0)  # rad
+#: an object appears in an image (and its per-object AP counts that image) when it covers this many pixels
+MIN_VISIBLE_PIXELS = 50
 
 
 # ---------------------------------------------------------------------- precision
@@ -97,12 +100,16 @@ def eval_image(grasps: GraspSet, scene: dict[str, Any], view: int, *, protocol: 
     (the hand as boxes) or ``"graspnet"`` (graspnetAPI's as published). With
     ``return_details`` also returns
     a dict with the evaluated grasps (``grasps``, camera frame, by descending confidence), their
-    ``object`` index, ``collision``, ``empty`` and ``mu`` (-1 = failure).
+    ``object`` index, ``collision``, ``empty`` and ``mu`` (-1 = failure), and ``per_object``: for each object
+    that appears in the image (:func:`visible_objects`), the (10, 6) P@k of its own top 10 grasps (k = 1..10,
+    missing grasps count as failures; all zeros for an object with no grasp), the per-object AP's input.
     """
     protocol = get_protocol(protocol)
     acc = np.zeros((TOP_K, len(MU_LIST)))
+    visible = visible_objects(scene, view)
     details: dict[str, Any] = {"grasps": GraspSet.empty("camera"), "object": np.zeros(0, int),
-                               "collision": np.zeros(0, bool), "empty": np.zeros(0, bool), "mu": np.zeros(0)}
+                               "collision": np.zeros(0, bool), "empty": np.zeros(0, bool), "mu": np.zeros(0),
+                               "per_object": {i: np.zeros((TOP_K_PER_OBJECT, len(MU_LIST))) for i in visible}}
     models = object_models(scene) if len(grasps) else []
     if len(grasps) == 0 or not models:
         return (acc, details) if return_details else acc
@@ -123,31 +130,48 @@ def eval_image(grasps: GraspSet, scene: dict[str, Any], view: int, *, protocol: 
     for i in range(len(models)):
         idx = np.nonzero(obj_of == i)[0]
         per_obj.append(idx[np.argsort(-g.scores[idx], kind="stable")][:TOP_K_PER_OBJECT])
-    cand = np.concatenate(per_obj)
+    top_obj = per_obj
+    cand = np.concatenate(top_obj)
     ranked = np.sort(g.scores[cand])[::-1]
     min_score = ranked[min(TOP_K, len(ranked)) - 1]
-    per_obj = [idx[g.scores[idx] >= min_score] for idx in per_obj]
-    # 5-6. collision/empty on the scene points, force closure on the object mesh
+    # 5-6. collision/empty on the scene points, force closure on the object mesh: every object's top 10 is
+    # judged (the per-object AP ranks them all), the scene AP takes those above the cut
     sel, mu, col_all, emp_all = [], [], [], []
-    for i, idx in enumerate(per_obj):
+    for i, idx in enumerate(top_obj):
         if len(idx) == 0:
             continue
         col, empty, score = judge(g[idx], i, geo, models[i].caster, invert_transform(geo["T_cam_obj"][i]),
                                   protocol, MU_LIST, models)
-        sel.append(idx)
-        mu.append(score)
-        col_all.append(col)
-        emp_all.append(empty)
+        if i in details["per_object"]:
+            details["per_object"][i] = precision_at_k(score, top_k=TOP_K_PER_OBJECT)
+        keep = g.scores[idx] >= min_score
+        if not keep.any():
+            continue
+        sel.append(idx[keep])
+        mu.append(score[keep])
+        col_all.append(col[keep])
+        emp_all.append(empty[keep])
     sel_a, mu_a = np.concatenate(sel), np.concatenate(mu)
     # 7. scene-level ranking and P@k
     order = np.argsort(-g.scores[sel_a], kind="stable")
     acc = precision_at_k(mu_a[order])
     if return_details:
-        details = {"grasps": g[sel_a[order]], "object": obj_of[sel_a[order]],
-                   "collision": np.concatenate(col_all)[order], "empty": np.concatenate(emp_all)[order],
-                   "mu": mu_a[order]}
+        details.update(grasps=g[sel_a[order]], object=obj_of[sel_a[order]],
+                       collision=np.concatenate(col_all)[order], empty=np.concatenate(emp_all)[order],
+                       mu=mu_a[order])
         return acc, details
     return acc
+
+
+def visible_objects(scene: dict[str, Any], view: int) -> list[int]:
+    """Indices of the objects that appear in image ``view``: at least :data:`MIN_VISIBLE_PIXELS` pixels of the
+    scene's ``seg`` (every object when the scene has no ``seg``)."""
+    n = len(scene["T_world_obj"])
+    seg = scene.get("seg")
+    if seg is None:
+        return list(range(n))
+    counts = np.bincount(np.asarray(seg[view]).ravel() + 1, minlength=n + 1)[1:n + 1]
+    return [int(i) for i in np.nonzero(counts >= MIN_VISIBLE_PIXELS)[0]]
 
 
 def grasp_scores(grasps: GraspSet, scene: dict[str, Any], view: int, *,
@@ -181,11 +205,18 @@ def grasp_scores(grasps: GraspSet, scene: dict[str, Any], view: int, *,
     return out
 
 
-def summarize_accuracy(acc: np.ndarray) -> dict[str, float]:
-    """AP, AP0.8, AP0.4 (percent) and AP per mu of accuracy arrays (..., 50, 6)."""
-    acc = np.asarray(acc, dtype=float).reshape(-1, TOP_K, len(MU_LIST))
+def summarize_accuracy(acc: np.ndarray, top_k: int = TOP_K) -> dict[str, Any]:
+    """AP, AP0.8, AP0.4 (percent) and AP per mu of accuracy arrays (..., top_k, 6): the scene AP's (top_k = 50)
+    or the per-object AP's (top_k = 10, :func:`summarize_object_accuracy`)."""
+    acc = np.asarray(acc, dtype=float).reshape(-1, top_k, len(MU_LIST))
     if len(acc) == 0:
         return {"AP": 0.0, "AP0.8": 0.0, "AP0.4": 0.0, "AP_mu": {str(m): 0.0 for m in MU_LIST}}
     col = 100.0 * acc.mean(axis=(0, 1))
     return {"AP": float(100.0 * acc.mean()), "AP0.8": float(col[MU_LIST.index(0.8)]),
             "AP0.4": float(col[MU_LIST.index(0.4)]), "AP_mu": {str(m): float(c) for m, c in zip(MU_LIST, col)}}
+
+
+def summarize_object_accuracy(acc: np.ndarray) -> dict[str, Any]:
+    """AP, AP0.8, AP0.4 and AP per mu (percent) of per-object accuracy arrays (..., 10, 6) (:func:`eval_image`'s
+    ``per_object``): the mean over images, k = 1..10 and mu."""
+    return summarize_accuracy(acc, TOP_K_PER_OBJECT)

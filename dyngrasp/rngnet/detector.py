@@ -7,6 +7,7 @@ model-free collision check against the observed cloud -> grasp NMS. Camera frame
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from importlib import resources
 from pathlib import Path
@@ -15,7 +16,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from ..geometry import RGBDFrame
+from ..geometry import RGBDFrame, depth_no_reading
 from ..grasps import GraspSet
 from ..grippers import PANDA, GripperSpec
 from ..pointcloud import voxel_cloud
@@ -35,7 +36,7 @@ from .patches import (
 __all__ = ["RNGNetDetector", "default_checkpoint", "load_checkpoint", "CheckpointError", "make_forward", "BACKENDS",
            "SHIPPED_CHECKPOINTS", "INT8_BY_DEFAULT"]
 
-CENTER_MODES = ("auto", "uniform", "fps")
+CENTER_MODES = ("auto", "uniform", "fps", "heatmap")
 BACKENDS = ("eager", "channels-last", "bf16", "torchscript", "torchscript-bf16", "onnx", "onnx-int8")
 def make_forward(net: RNGNet, backend: str, patch_size: int = 32, make_patches=None):
     """A function patches (N, 6, S, S) -> the decoder's outputs (float32 dict), for one inference backend:
@@ -172,7 +173,10 @@ class RNGNetDetector:
     sets w_ref (NGS), so a scaled gripper gets a proportionally larger receptive field without retraining.
     num_centers: patches per frame. patch_size: S (None: the size the checkpoint was trained at; another size
     costs most of the AP of the shipped checkpoints). center_mode: ``auto`` (uniform inside ``mask`` when given,
-    else farthest-point samples of the foreground), ``uniform`` or ``fps``. top_k: anchor cells decoded per patch.
+    else farthest-point samples of the foreground), ``uniform``, ``fps`` or ``heatmap`` (the peaks of the grasp
+    heatmap network ``heatmap``, a path or a shipped name of :data:`~dyngrasp.rngnet.heatmap.SHIPPED_HEATMAPS`,
+    inside ``mask`` when given, topped up with foreground samples: :mod:`dyngrasp.rngnet.heatmap`). top_k: anchor
+    cells decoded per patch.
     width_margin (m): each jaw opens this much beyond the predicted contact width
     (the opening is clipped to the gripper's); None = w_ref / 6 (1 cm for the Panda), which scales with the
     gripper. collision_check: drop grasps whose fingers or palm hit the observed cloud (at the opening).
@@ -196,7 +200,8 @@ class RNGNetDetector:
                  num_centers: int = 48, patch_size: int | None = None, center_mode: str = "auto", top_k: int = 10,
                  collision_check: bool = True, nms: bool = True, threads: int | None = 2, seed: int = 0,
                  backend: str = "auto", max_grasps: int | None = 300, denoise: str | float = "auto",
-                 width_margin: float | None = None, grasp_depth: float | None = None) -> None:
+                 width_margin: float | None = None, grasp_depth: float | None = None,
+                 heatmap: str | Path | None = None) -> None:
         if backend != "auto" and backend not in BACKENDS:
             raise ValueError(f"backend must be auto or one of {', '.join(BACKENDS)}, got {backend!r}")
         if center_mode not in CENTER_MODES:
@@ -234,6 +239,12 @@ class RNGNetDetector:
         self.centred = bool(sc.get("centre", True))
         self.trained_w_ref = float(ck.get("w_ref", PANDA.w_ref))
         self.gripper, self.num_centers, self.center_mode = gripper, int(num_centers), center_mode
+        self.heatmap_net = self.heatmap_path = self.last_heat = None
+        if center_mode == "heatmap":
+            from .heatmap import SHIPPED_HEATMAPS, load_heatmap
+
+            self.heatmap_net, _ = load_heatmap(heatmap)
+            self.heatmap_path = SHIPPED_HEATMAPS.get("panda" if heatmap is None else str(heatmap), Path(str(heatmap)))
         self.top_k, self.collision_check, self.nms, self.seed = int(top_k), collision_check, nms, seed
         if backend == "auto":
             import importlib.util
@@ -257,6 +268,8 @@ class RNGNetDetector:
                 "backend": self.backend, "patch_size": self.patch_size, "num_centers": self.num_centers,
                 "center_mode": self.center_mode, "top_k": self.top_k, "grasp_depth": self.grasp_depth,
                 "width_margin": self.width_margin, "torch_threads": torch.get_num_threads(),
+                **({"heatmap": str(self.heatmap_path), "heatmap_sha256": hashlib.sha256(
+                    self.heatmap_path.read_bytes()).hexdigest()} if self.heatmap_path is not None else {}),
                 "trained_step": self.checkpoint_info.get("step")}
 
     def _make_forward(self, backend: str):
@@ -297,30 +310,50 @@ class RNGNetDetector:
         """The voxel cloud (camera frame) of the whole frame at w_ref / 12: centre sampling and collision check."""
         return voxel_cloud(depth, K, self.gripper.w_ref / 12.0)
 
-    def _centres(self, depth: np.ndarray, K: np.ndarray, mask: np.ndarray | None, noise: float,
+    def _centres(self, rgb: np.ndarray, depth: np.ndarray, K: np.ndarray, mask: np.ndarray | None, noise: float,
                  cloud: np.ndarray | None) -> np.ndarray:
         rng = np.random.default_rng(self.seed)
         mode = self.center_mode
         if mode == "auto":
             mode = "uniform" if mask is not None else "fps"
+        if mode == "heatmap":
+            return self._heatmap_centres(rgb, depth, K, mask, noise, cloud, rng)
         if mode == "uniform":
             uv = uniform_centres(depth, mask, self.num_centers, rng)
             return lift_pixels(depth, K, uv) if len(uv) else np.zeros((0, 3))
         return foreground_centres(depth, K, mask, self.num_centers, rng, self.gripper.w_ref, noise=noise,
                                   cloud=cloud if mask is None else None)
 
+    def _heatmap_centres(self, rgb: np.ndarray, depth: np.ndarray, K: np.ndarray, mask: np.ndarray | None,
+                         noise: float, cloud: np.ndarray | None, rng: np.random.Generator) -> np.ndarray:
+        """The heat peaks (:func:`~dyngrasp.rngnet.heatmap.peak_centres`, at least w_ref / 4 apart), then
+        foreground samples for the centres the peaks leave."""
+        from .heatmap import heatmap_input, peak_centres
+
+        s = self.heatmap_net.cfg.stride
+        with torch.no_grad():
+            heat = torch.sigmoid(self.heatmap_net(torch.from_numpy(heatmap_input(rgb, depth, s))[None]))[0, 0].numpy()
+        self.last_heat = heat
+        c = peak_centres(heat, depth, K, self.num_centers, s, self.gripper.w_ref / 4.0, mask)
+        if len(c) < self.num_centers:
+            more = foreground_centres(depth, K, mask, self.num_centers - len(c), rng, self.gripper.w_ref,
+                                      noise=noise, cloud=cloud if mask is None else None)
+            c = np.concatenate([c, more]) if len(more) else c
+        return c
+
     def centres(self, frame: RGBDFrame, mask: np.ndarray | None = None) -> np.ndarray:
         """(M, 3) camera-frame patch centres for ``frame`` by ``center_mode`` (see the class doc)."""
         depth, noise = self.preprocess(frame)
-        return self._centres(depth, frame.K, mask, noise, None)
+        return self._centres(frame.rgb, depth, frame.K, mask, noise, None)
 
     def detect(self, frame: RGBDFrame, mask: np.ndarray | None = None,
                centers: np.ndarray | None = None) -> GraspSet:
         """Grasps (camera frame, sorted by score) in ``frame``; ``centers`` (M, 3) camera points override the
-        sampling (target-oriented grasping). An image without valid depth gives an empty set."""
+        sampling (target-oriented grasping). An image without valid depth gives an empty set; NaN/inf depth is no
+        reading (0), as in :class:`RGBDFrame`."""
         t0 = time.perf_counter()
-        if not np.isfinite(frame.depth).all():
-            raise ValueError("depth image holds NaN or inf; use 0 for pixels without a reading")
+        if not np.isfinite(frame.depth).all():  # a frame whose depth was replaced after construction
+            frame = dataclasses.replace(frame, depth=depth_no_reading(frame.depth, stacklevel=3))
         if mask is not None and np.asarray(mask).shape != frame.depth.shape:
             raise ValueError(f"mask shape {np.asarray(mask).shape} != depth shape {frame.depth.shape}")
         depth, noise = self.preprocess(frame)
@@ -328,7 +361,7 @@ class RNGNetDetector:
         need_cloud = self.collision_check or (centers is None and mask is None and self.center_mode != "uniform")
         cloud = self._cloud(depth, K) if need_cloud and (depth > 0).any() else None
         if centers is None:
-            c = self._centres(depth, K, mask, noise, cloud)
+            c = self._centres(frame.rgb, depth, K, mask, noise, cloud)
         else:
             c = np.asarray(centers, dtype=float).reshape(-1, 3)
         if len(c) == 0 or not (frame.depth > 0).any():

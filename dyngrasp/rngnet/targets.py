@@ -18,7 +18,7 @@ import torch.nn.functional as F
 from .anchors import THETA_BINS, anchor_grid, encode_theta, rotation_matrices
 
 __all__ = ["PatchLabels", "theta_targets", "focal_loss", "quality_focal_loss", "label_quality", "rngnet_loss",
-           "ANCHOR_POS_TRACE", "LOSS_WEIGHTS"]
+           "ANCHOR_POS_TRACE", "LOSS_WEIGHTS", "distill_loss"]
 
 # positive anchor cell iff cos(angle / 2) >= 0.99 to the nearest label (gripper symmetry): trace >= 4 * 0.99^2 - 1
 ANCHOR_POS_TRACE = 4.0 * 0.99 ** 2 - 1.0
@@ -133,3 +133,25 @@ def rngnet_loss(out: dict[str, torch.Tensor], labels: PatchLabels, gamma: torch.
     logs = {k: float(v.detach()) for k, v in terms.items()}
     logs["anchor_pos_rate"] = float(pos.float().mean())
     return total, logs
+
+
+def distill_loss(student: dict[str, torch.Tensor], teacher: dict[str, torch.Tensor],
+                 weights: dict[str, float] | None = None) -> tuple[torch.Tensor, dict[str, float]]:
+    """Knowledge distillation of RNGNet's raw outputs: the student's classifiers learn the teacher's
+    probabilities as soft targets (:func:`quality_focal_loss`, normalised by the cells where the teacher is
+    confident: theta bins at p >= 0.4, anchor cells at p >= 0.5), its regressions (angle offsets, widths, anchor
+    offsets) the teacher's values where the teacher is confident. The student must be conditioned on the teacher's
+    angle and width (``RNGNet.forward(x, theta, log_width)``), so that their anchor cells mean the same."""
+    w = {**LOSS_WEIGHTS, **(weights or {})}
+    pt = torch.sigmoid(teacher["theta_logits"].float())
+    pa = torch.sigmoid(teacher["anchor_logits"].float())
+    conf_t, conf_a = pt >= 0.4, pa >= 0.5
+    terms = {
+        "theta_cls": quality_focal_loss(student["theta_logits"], pt, conf_t),
+        "theta_off": _masked_smooth_l1(student["theta_offsets"], teacher["theta_offsets"].float(), conf_t),
+        "width": _masked_smooth_l1(student["log_widths"], teacher["log_widths"].float(), conf_t),
+        "anchor_cls": quality_focal_loss(student["anchor_logits"], pa, conf_a),
+        "anchor_off": _masked_smooth_l1(student["anchor_offsets"], teacher["anchor_offsets"].float(), conf_a),
+    }
+    total = sum(w[k] * v for k, v in terms.items())
+    return total, {f"kd_{k}": float(v.detach()) for k, v in terms.items()}

@@ -24,7 +24,7 @@ from .anchors import initial_anchors, shift_anchors
 from .data import load_shards
 from .model import CHECKPOINT_FORMAT, ModelConfig, RNGNet
 from .sampler import PatchSampler, SamplerConfig
-from .targets import rngnet_loss
+from .targets import distill_loss, rngnet_loss
 
 __all__ = ["TrainConfig", "train", "save_checkpoint", "CHECKPOINT_FORMAT"]
 
@@ -35,7 +35,10 @@ class TrainConfig:
     steps before this step. bf16: autocast the forward pass to bfloat16. init: a ``model.pt`` to fine-tune
     (its weights and learned anchors; no anchor shifting then; its own cost is recorded as ``init_elapsed_s``).
     quality_targets: anchor cells learn the quality of their label (0.2 / mu) rather than 0/1 (see
-    :func:`dyngrasp.rngnet.targets.rngnet_loss`)."""
+    :func:`dyngrasp.rngnet.targets.rngnet_loss`). teacher: a ``model.pt`` (or shipped name) to distil: the loss
+    is ``(1 - distill_weight)`` times the label loss plus ``distill_weight`` times
+    :func:`~dyngrasp.rngnet.targets.distill_loss` against the teacher's outputs on the same patches; the student
+    takes the teacher's learned anchors (no anchor shifting) and is conditioned on the teacher's angle and width."""
 
     data_dir: str
     out_dir: str
@@ -56,6 +59,8 @@ class TrainConfig:
     reload_every: int = 250
     init: str | None = None
     quality_targets: bool = False
+    teacher: str | None = None
+    distill_weight: float = 0.5
     model: ModelConfig = field(default_factory=ModelConfig)
     sampler: SamplerConfig = field(default_factory=SamplerConfig)
 
@@ -135,6 +140,19 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True) -> dict
         cfg.shift_steps = 0
         init_extra = {"init": str(cfg.init), "init_step": int(ck0.get("step", 0)) + int(ck0.get("init_step", 0)),
                       "init_elapsed_s": float(ck0.get("elapsed_s", 0.0)) + float(ck0.get("init_elapsed_s", 0.0))}
+    teacher = None
+    if cfg.teacher:
+        from .detector import load_checkpoint
+
+        if not 0.0 <= cfg.distill_weight <= 1.0:
+            raise ValueError(f"distill_weight must be in [0, 1], got {cfg.distill_weight}")
+        teacher, ck_t = load_checkpoint(cfg.teacher)
+        teacher = teacher.to(memory_format=torch.channels_last).eval()
+        for prm in teacher.parameters():
+            prm.requires_grad_(False)
+        gamma, beta = ck_t["gamma"].float().clone(), ck_t["beta"].float().clone()
+        cfg.shift_steps = 0
+        init_extra["teacher"] = str(cfg.teacher)
     last = out / "last.pt"
     if resume and last.exists():
         ck = torch.load(last, map_location="cpu", weights_only=False)
@@ -146,7 +164,7 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True) -> dict
     (out / "train_config.json").write_text(json.dumps(cfg.to_dict(), indent=1))
     log_path = out / "log.csv"
     fields = ["step", "lr", "loss", "theta_cls", "theta_off", "width", "anchor_cls", "anchor_off", "anchor_pos_rate",
-              "shift", "elapsed_s"]
+              "shift", "distill", "elapsed_s"]
     if not (resume and log_path.exists()):
         with open(log_path, "w", newline="") as f:
             csv.DictWriter(f, fields).writeheader()
@@ -172,10 +190,20 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True) -> dict
             shift_buf.append(np.stack([g_ang, b_ang]))
         for grp in opt.param_groups:
             grp["lr"] = _lr(cfg, step, (time.perf_counter() - t_start) / 60.0)
+        xc = x.contiguous(memory_format=torch.channels_last)
+        outs_t = None
+        if teacher is not None:
+            with torch.no_grad(), torch.autocast("cpu", dtype=torch.bfloat16, enabled=cfg.bf16):
+                outs_t = {k: v.float() for k, v in teacher(xc).items()}
         with torch.autocast("cpu", dtype=torch.bfloat16, enabled=cfg.bf16):
-            outs = model(x.contiguous(memory_format=torch.channels_last))
+            outs = model(xc) if outs_t is None else model(xc, outs_t["theta"], outs_t["log_width"])
         loss, logs = rngnet_loss({k: v.float() for k, v in outs.items()}, labels, gamma, beta,
                                   quality=cfg.quality_targets)
+        logs["distill"] = 0.0
+        if outs_t is not None:
+            kd, _ = distill_loss({k: v.float() for k, v in outs.items()}, outs_t)
+            logs["distill"] = float(kd.detach())
+            loss = (1.0 - cfg.distill_weight) * loss + cfg.distill_weight * kd
         opt.zero_grad(set_to_none=True)
         loss.backward()
         torch.nn.utils.clip_grad_value_(model.parameters(), 1.0)
