@@ -118,10 +118,10 @@ def test_training_learns_the_blocks_and_resumes(tmp_path):
     on from the checkpoint."""
     torch.manual_seed(0)
     data = _dataset(24)
-    untrained = centre_recall(HeatmapNet(HeatmapConfig(width=8)), data, np.arange(20, 24), n=2)
+    untrained = centre_recall(HeatmapNet(HeatmapConfig(width=8, stride=4)), data, np.arange(20, 24), n=2)
     cfg = HeatmapTrainConfig("unused", str(tmp_path / "run"), steps=120, batch=4, lr=3e-3, val_images=4,
                              val_every=60, ckpt_every=60, log_every=20, threads=1, noise_max=0.002, warmup=10,
-                             model=HeatmapConfig(width=8))
+                             model=HeatmapConfig(width=8, stride=4))
     res = train_heatmap(cfg, progress=False, data=data)
     assert res["steps"] == 120 and (tmp_path / "run" / "loss.png").exists()
     net, ck = load_heatmap(tmp_path / "run" / "heatmap.pt")
@@ -148,7 +148,7 @@ def test_rngnet_heatmap_mode(tmp_path):
     det = make_detector("rngnet", {"center_mode": "heatmap", "heatmap": str(p), "num_centers": 8,
                                    "checkpoint": "panda-fast"})
     c = det.centres(frame)
-    assert det.last_heat is not None and det.last_heat.shape == (H // 4, W // 4)
+    assert det.last_heat is not None and det.last_heat.shape == (H // 8, W // 8)
     assert 1 <= len(c) <= 8
     g = det.detect(frame)
     assert g.frame == "camera"

@@ -83,8 +83,9 @@ def add_parsers(sub: Any, positive_int: Any) -> None:
     h.add_argument("--steps", type=positive_int, default=4000)
     h.add_argument("--batch", type=positive_int, default=8, help="images per step")
     h.add_argument("--lr", type=float, default=2e-3)
-    h.add_argument("--width", type=positive_int, default=16, help="channels of the first stage (default 16)")
-    h.add_argument("--stride", type=positive_int, default=4, help="the network works at 1/stride resolution")
+    h.add_argument("--width", type=positive_int, default=8, help="channels of the first stage (default 8)")
+    h.add_argument("--stride", type=positive_int, default=8,
+                   help="the network works on cells of stride x stride pixels (default 8: 80 x 45 for 640 x 360)")
     h.add_argument("--val-images", type=positive_int, default=50, help="the last images, held out (default 50)")
     h.add_argument("--max-minutes", type=float, default=None, help="stop (and checkpoint) after this wall time")
     h.add_argument("--seed", type=int, default=0)

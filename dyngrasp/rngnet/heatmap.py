@@ -1,8 +1,9 @@
 """Heatmap-guided patch centres: a compact grasp-heatmap network and the peak picking that turns its heat into
 RNGNet's patch centres (the paper's Grasp Heatmap Model stage, reimplemented small enough for a CPU).
 
-The network sees the frame at 1/``HeatmapConfig.stride`` resolution (160 x 90 for 640 x 360 at stride 4): RGB in
-[0, 1], the depth relative to the frame's median valid depth (m), and the validity mask. It predicts, per pixel
+The network sees the frame at 1/``HeatmapConfig.stride`` resolution (80 x 45 cells for 640 x 360 at stride 8, each
+sampled at its centre pixel): RGB in [0, 1], the depth relative to the frame's median valid depth (m), and the
+validity mask. It predicts, per pixel
 of that grid, the logit of "a good grasp's centre projects here" (targets: a Gaussian of ``sigma`` cells around
 each label's projected centre, merged by maximum; the penalty-reduced focal loss of CornerNet, negatives weighted
 by (1 - y)^4, the loss the paper's heatmap uses).
@@ -42,9 +43,9 @@ class HeatmapConfig:
     """stride: input and output resolution is the frame's / stride. width: channels of the first stage (the
     three stages have width, 2 width, 4 width). sigma: target Gaussian (cells of the output grid)."""
 
-    stride: int = 4
-    width: int = 16
-    sigma: float = 1.5
+    stride: int = 8
+    width: int = 8
+    sigma: float = 1.0
 
     def __post_init__(self) -> None:
         if self.stride < 1 or self.width < 4 or self.sigma <= 0:
@@ -83,19 +84,18 @@ class HeatmapNet(nn.Module):
 
 
 def heatmap_input(rgb: np.ndarray, depth: np.ndarray, stride: int) -> np.ndarray:
-    """The network input (5, H // stride, W // stride) float32 of one frame: RGB in [0, 1] (mean of each cell), the
-    depth relative to the frame's median valid depth (m; the cell's nearest valid reading, 0 where none) and the
+    """The network input (5, H // stride, W // stride) float32 of one frame, sampled at each cell's centre pixel:
+    RGB in [0, 1], the depth relative to the frame's median valid depth (m; 0 where there is no reading) and the
     validity mask."""
     h, w = depth.shape
     hh, ww = h // stride, w // stride
-    d = depth[:hh * stride, :ww * stride].reshape(hh, stride, ww, stride).astype(np.float32)
-    valid = d > 0
-    big = np.where(valid, d, np.inf).min(axis=(1, 3))
-    ok = np.isfinite(big)
-    med = float(np.median(depth[depth > 0])) if (depth > 0).any() else 0.0
-    rel = np.where(ok, big - med, 0.0).astype(np.float32)
-    c = rgb[:hh * stride, :ww * stride].reshape(hh, stride, ww, stride, 3).astype(np.float32).mean(axis=(1, 3))
-    return np.concatenate([c.transpose(2, 0, 1) / 255.0, rel[None], ok[None].astype(np.float32)])
+    o = stride // 2
+    d = np.asarray(depth[o:hh * stride:stride, o:ww * stride:stride], dtype=np.float32)
+    ok = d > 0
+    med = float(np.median(d[ok])) if ok.any() else 0.0
+    rel = np.where(ok, d - np.float32(med), np.float32(0.0))
+    c = np.asarray(rgb[o:hh * stride:stride, o:ww * stride:stride], dtype=np.float32) * np.float32(1.0 / 255.0)
+    return np.concatenate([c.transpose(2, 0, 1), rel[None], ok[None].astype(np.float32)])
 
 
 def heatmap_targets(uv: np.ndarray, shape: tuple[int, int], stride: int, sigma: float) -> np.ndarray:
