@@ -4,7 +4,7 @@ Each image's targets are its labels' grasp centres (camera frame, :func:`dyngras
 projected into the image. The last ``val_images`` images are held out: the log records their loss and the
 *centre recall*, the fraction of their labels within 2 cm of one of the 48 centres :func:`peak_centres` picks
 (what the patch stage needs from the heatmap). Augmentation: depth noise sigma ~ U(0, noise_max) and pixel
-dropout on the depth, per image. Checkpoints every ``ckpt_every`` steps (``--resume`` goes on from the last),
+dropout on the depth, per image, and a left-right mirror of the cells and targets with chance ``flip``. Checkpoints every ``ckpt_every`` steps (``--resume`` goes on from the last),
 a CSV log, a loss PNG; ``max_minutes`` stops on the wall clock.
 """
 
@@ -44,6 +44,7 @@ class HeatmapTrainConfig:
     warmup: int = 100
     noise_max: float = 0.005
     dropout_max: float = 0.02
+    flip: float = 0.5
     val_images: int = 50
     val_every: int = 250
     ckpt_every: int = 250
@@ -164,7 +165,10 @@ def train_heatmap(cfg: HeatmapTrainConfig, resume: bool = False, progress: bool 
             idx = rng.choice(train_idx, size=cfg.batch, replace=False)
             x = np.stack([heatmap_input(d["rgb"][i], _augment(d["depth"][i], rng, cfg.noise_max, cfg.dropout_max),
                                         s) for i in idx])
-            xt, yt = torch.from_numpy(x), torch.from_numpy(targets[idx])[:, None]
+            y = targets[idx].copy()
+            flip = rng.random(cfg.batch) < cfg.flip
+            x[flip], y[flip] = x[flip][..., ::-1], y[flip][..., ::-1]  # mirror images (cells and targets alike)
+            xt, yt = torch.from_numpy(np.ascontiguousarray(x)), torch.from_numpy(np.ascontiguousarray(y))[:, None]
             loss = focal_loss(net(xt), yt)
             opt.zero_grad(set_to_none=True)
             loss.backward()
