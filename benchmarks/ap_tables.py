@@ -1,0 +1,54 @@
+"""Markdown tables of ``dyngrasp eval-ap --out`` results: the AP of each run, its shape families side by side,
+and the worst objects of each run.
+
+    python benchmarks/ap_tables.py out/ap_novel2/*.json [--worst 10] [--families]
+
+Rows are the files in the order given, named by their ``detector`` (and checkpoint, for rngnet).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+
+def _name(res: dict) -> str:
+    name = res["detector"]
+    ck = (res.get("detector_config") or {}).get("checkpoint")
+    if res["detector"].startswith("rngnet") and ck:
+        name += f" `{Path(str(ck)).stem.replace('rngnet_', '')}`"
+    return name
+
+
+def main() -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("files", nargs="+")
+    p.add_argument("--worst", type=int, default=10, help="objects per run in the worst-objects table")
+    p.add_argument("--families", action="store_true", help="the per-family table")
+    a = p.parse_args()
+    runs = [json.loads(Path(f).read_text()) for f in a.files]
+    print("| detector | split | scenes | images | AP | AP0.8 | AP0.4 |\n|---|---|---|---|---|---|---|")
+    for r in runs:
+        print(f"| {_name(r)} | {r['split']} | {r['scenes']} | {r['images']} | {r['AP']:.2f} | {r['AP0.8']:.2f} | "
+              f"{r['AP0.4']:.2f} |")
+    fams = sorted({f["family"] for r in runs for f in r.get("per_family", [])})
+    if a.families and fams:
+        print("\n| detector | " + " | ".join(fams) + " |\n|---|" + "---|" * len(fams))
+        for r in runs:
+            by = {f["family"]: f for f in r.get("per_family", [])}
+            print(f"| {_name(r)} | " + " | ".join(f"{by[f]['AP']:.1f}" if f in by else "" for f in fams) + " |")
+        first = {f["family"]: f for f in runs[0].get("per_family", [])}
+        print("\nobjects (images) per family: " + ", ".join(f"{f} {first[f]['objects']} ({first[f]['images']})"
+                                                       for f in fams if f in first))
+    if a.worst:
+        print(f"\n| detector | worst {a.worst} objects (AP over the images each appears in) |\n|---|---|")
+        for r in runs:
+            cells = ", ".join(f"{o['name']} {o['AP']:.1f} ({o['images']})" for o in r["per_object"][:a.worst])
+            print(f"| {_name(r)} | {cells} |")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
