@@ -16,9 +16,12 @@ from pathlib import Path
 
 def _name(res: dict) -> str:
     name = res["detector"]
-    ck = (res.get("detector_config") or {}).get("checkpoint")
-    if res["detector"].startswith("rngnet") and ck:
-        name += f" `{Path(str(ck)).stem.replace('rngnet_', '')}`"
+    cfg = res.get("detector_config") or {}
+    resolved = cfg.get("resolved") or {}
+    if res["detector"].startswith("rngnet") and resolved.get("checkpoint"):
+        name += f" `{Path(str(resolved['checkpoint'])).stem.replace('rngnet_', '')}` ({resolved.get('backend')})"
+        if (cfg.get("options") or {}).get("center_mode", "auto") != "auto":
+            name += f", centres {cfg['options']['center_mode']}"
     return name
 
 
