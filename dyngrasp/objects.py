@@ -380,11 +380,11 @@ _USER_OBJECTS: dict[str, CatalogueObject] = {}
 
 
 def _register_user_objects(objs: list[CatalogueObject]) -> None:
-    """Make a folder's objects known to :func:`get_object` by name; a name that another folder's object already
-    holds is an error (the evaluation looks objects up by name)."""
-    for o in objs:
-        prev = _USER_OBJECTS.get(o.name)
-        if prev is not None and prev != o:
-            raise ValueError(f"object name {o.name!r} is taken by {prev.path} already, so {o.path} cannot have it; "
-                             "rename one of the files (names come from the path inside the folder)")
+    """Make a folder's objects known to :func:`get_object` by name. The folder loaded last holds a name: another
+    folder's object of the same name (``user_mug`` from two folders) is replaced, and :func:`get_object`'s cache
+    cleared, so a lookup never returns the other folder's geometry (the caches downstream are keyed by the object,
+    not by its name)."""
+    replaced = [o for o in objs if _USER_OBJECTS.get(o.name, o) != o]
     _USER_OBJECTS.update({o.name: o for o in objs})
+    if replaced:
+        get_object.cache_clear()

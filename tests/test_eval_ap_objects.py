@@ -131,3 +131,20 @@ def test_oracle_on_a_folder_builds_its_labels(tmp_path, monkeypatch, capsys):
                  "--no-progress", "--out", str(out)]) == 0
     assert json.loads(out.read_text())["AP"] > 70.0
     capsys.readouterr()
+
+
+def test_two_folders_with_one_name_never_share_geometry(tmp_path):
+    """``user_block`` from two folders: the folder loaded last holds the name, and the judge's model points follow
+    it (no stale cache keyed by the name)."""
+    from dyngrasp.evaluation.scene_models import model_points
+    from dyngrasp.objects import catalogue, get_object
+
+    for name, size in (("a", 0.03), ("b", 0.06)):
+        (tmp_path / name).mkdir()
+        trimesh.creation.box(extents=(size, size, size)).export(tmp_path / name / "block.obj")
+    catalogue(str(tmp_path / "a"))
+    small = np.ptp(model_points("user_block"), axis=0).max()
+    catalogue(str(tmp_path / "b"))
+    assert get_object("user_block").path == str(tmp_path / "b" / "block.obj")
+    big = np.ptp(model_points("user_block"), axis=0).max()
+    assert big > 1.5 * small

@@ -38,23 +38,33 @@ def mesh_model_points(mesh: trimesh.Trimesh, seed: int, voxel: float = VOXEL) ->
     return voxel_filter(np.asarray(pts, dtype=float), voxel, origin="open3d")
 
 
-@functools.lru_cache(maxsize=512)
 def model_points(catalogue_name: str) -> np.ndarray:
     """Model points (P, 3) of a catalogue object in its body frame (m): surface samples at 8 mm voxels."""
     from ..objects import get_object
 
-    mesh = get_object(catalogue_name).mesh()
-    pts = mesh_model_points(mesh, zlib.crc32(catalogue_name.encode()))
+    return _object_points(get_object(catalogue_name), VOXEL)
+
+
+@functools.lru_cache(maxsize=1024)
+def _object_points(obj: Any, voxel: float) -> np.ndarray:
+    """Surface samples of ``obj`` (a CatalogueObject: the cache key is the object, so two user folders' objects of
+    one name never share an entry) at ``voxel``, seeded by its name."""
+    pts = mesh_model_points(obj.mesh(), zlib.crc32(obj.name.encode()), voxel)
     pts.flags.writeable = False
     return pts
 
 
-@functools.lru_cache(maxsize=512)
 def _catalogue_caster(catalogue_name: str):
-    from ..labels.antipodal import MeshCaster
     from ..objects import get_object
 
-    return MeshCaster(get_object(catalogue_name).mesh())
+    return _object_caster(get_object(catalogue_name))
+
+
+@functools.lru_cache(maxsize=512)
+def _object_caster(obj: Any):
+    from ..labels.antipodal import MeshCaster
+
+    return MeshCaster(obj.mesh())
 
 
 def table_points() -> np.ndarray:
@@ -68,13 +78,10 @@ def table_points() -> np.ndarray:
     return g.reshape(-1, 3)
 
 
-@functools.lru_cache(maxsize=512)
 def _dense_points(catalogue_name: str) -> np.ndarray:
     from ..objects import get_object
 
-    pts = mesh_model_points(get_object(catalogue_name).mesh(), zlib.crc32(catalogue_name.encode()), HULL_VOXEL)
-    pts.flags.writeable = False
-    return pts
+    return _object_points(get_object(catalogue_name), HULL_VOXEL)
 
 
 @dataclass

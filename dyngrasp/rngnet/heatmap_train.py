@@ -4,8 +4,9 @@ Each image's targets are its labels' grasp centres (camera frame, :func:`dyngras
 projected into the image. The last ``val_images`` images are held out: the log records their loss and the
 *centre recall*, the fraction of their labels within 2 cm of one of the 48 centres :func:`peak_centres` picks
 (what the patch stage needs from the heatmap). Augmentation: depth noise sigma ~ U(0, noise_max) and pixel
-dropout on the depth, per image, and a left-right mirror of the cells and targets with chance ``flip``. Checkpoints every ``ckpt_every`` steps (``--resume`` goes on from the last),
-a CSV log, a loss PNG; ``max_minutes`` stops on the wall clock.
+dropout on the depth, per image, and a left-right mirror of the cells and targets with chance ``flip``.
+Checkpoints every ``ckpt_every`` steps (``--resume`` goes on from the last), a CSV log, a loss PNG;
+``max_minutes`` stops on the wall clock.
 """
 
 from __future__ import annotations
