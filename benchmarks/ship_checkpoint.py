@@ -27,7 +27,7 @@ def main() -> int:
     p.add_argument("--ap", nargs="*", default=[])
     p.add_argument("--note", default=None, help="free text recorded in the card")
     p.add_argument("--eval", default=None, help="the detector settings the AP files were measured with")
-    p.add_argument("--name", default="rngnet_panda", help="file stem: rngnet_panda or rngnet_panda_fast")
+    p.add_argument("--name", default="rngnet_panda", help="file stem: rngnet_panda, rngnet_panda_fast, ...")
     p.add_argument("--dest", default=str(Path(__file__).resolve().parents[1] / "dyngrasp/rngnet/checkpoints"))
     a = p.parse_args()
     run, data = Path(a.run), Path(a.data)
@@ -70,6 +70,9 @@ def main() -> int:
                                 "wall_minutes": round(float(ck.get("init_elapsed_s", 0.0)) / 60.0, 1)}
         b["total_steps"] = int(ck["step"]) + int(ck.get("init_step") or 0)
         b["total_wall_minutes"] = round(b["wall_minutes"] + b["fine_tuned_from"]["wall_minutes"], 1)
+    if ck.get("teacher"):  # distilled: the teacher's outputs were half of the loss
+        card["budget"]["teacher"] = Path(str(ck["teacher"])).name
+        card["budget"]["distill_weight"] = tc.get("distill_weight")
     for f in a.ap:
         r = json.loads(Path(f).read_text())
         key = r["split"] + ("+hand" if str(r.get("detector", "")).endswith("+hand") else "")

@@ -71,13 +71,17 @@ REFERENCE_COMPUTE_MS: dict[ReferenceKey, tuple[float, float]] = {
     ("rngnet", "panda-fast-64", "torchscript", 64, 48): (79.5, 150.7),      # line 74
     ("rngnet", "panda-fast-64", "onnx", 64, 48): (68.5, 110.2),             # line 75
     ("rngnet", "panda-fast-64", "onnx-int8", 64, 48): (54.1, 93.2),         # line 76 (its auto backend)
+    # table "panda-kd, the distilled quarter-width network (2026-12-18)", 48 centres: the same machine type, a run
+    # of 2026-12-18 in which panda-fast S=32 onnx-int8 took 26.8 ms (25.3 ms on 2026-12-17)
+    ("rngnet", "panda-kd", "onnx", 32, 48): (29.8, 64.1),
+    ("rngnet", "panda-kd", "onnx-int8", 32, 48): (26.2, 54.4),              # its auto backend
 }
 _REFERENCE_SOURCE = "docs/benchmarks/rngnet-speed.md (2026-12-17, 2 cores AMD EPYC AVX2, 2 threads, 48 centres)"
 
 #: file names of the checkpoints shipped in dyngrasp/rngnet/checkpoints/ (dyngrasp.rngnet.detector's
 #: SHIPPED_CHECKPOINTS, repeated here so that this module does not import torch; tests/test_latency.py compares them)
 _SHIPPED_FILES = {"rngnet_panda.pt": "panda", "rngnet_panda_fast.pt": "panda-fast",
-                  "rngnet_panda_fast64.pt": "panda-fast-64"}
+                  "rngnet_panda_fast64.pt": "panda-fast-64", "rngnet_panda_kd.pt": "panda-kd"}
 _EPS = 1e-6  # fraction of a control step: a time this close to a step counts as that step (float rounding)
 
 

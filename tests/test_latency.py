@@ -176,7 +176,7 @@ def test_reference_table_is_the_speed_page():
     rows: dict = {}
     for line in text.splitlines():
         cells = [c.strip().replace("**", "") for c in line.strip().strip("|").split("|")]
-        if len(cells) == 8 and cells[0] in ("panda", "panda-fast") and cells[3] == "on / off":
+        if len(cells) == 8 and cells[0] in ("panda", "panda-fast", "panda-kd") and cells[3] == "on / off":
             ck, s, backend, total = cells[0], cells[1], cells[2], cells[7]
         elif len(cells) == 7 and cells[0] == "64" and cells[2] == "on / off":  # the panda-fast-64 table
             ck, s, backend, total = "panda-fast-64", cells[0], cells[1], cells[6]

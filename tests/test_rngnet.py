@@ -240,6 +240,7 @@ def test_auto_backend_is_int8_only_where_it_was_measured_accurate(tmp_path, monk
     fast64 = RNGNetDetector("panda-fast-64")
     assert fast64.patch_size == 64 and fast64.backend == "onnx-int8"
     assert RNGNetDetector("panda").backend == "onnx"
+    assert RNGNetDetector("panda-kd").backend == "onnx-int8"
     path = tmp_path / "m.pt"
     _tiny_checkpoint(path)
     assert RNGNetDetector(path).backend == "onnx"

@@ -59,7 +59,8 @@ class HeuristicOptions:
 class RNGNetOptions:
     """:class:`~dyngrasp.rngnet.detector.RNGNetDetector` (see its docstring for each option)."""
 
-    checkpoint: str | None = field(default=None, metadata={"help": "model.pt or panda | panda-fast | panda-fast-64"})
+    checkpoint: str | None = field(default=None, metadata={"help": "model.pt or panda | panda-fast | panda-fast-64 | "
+                                                                   "panda-kd"})
     num_centers: int = field(default=48, metadata={"range": (1, 4096), "help": "patches per frame"})
     patch_size: int | None = field(default=None, metadata={"range": (8, 512), "help": "S (None: the checkpoint's)"})
     center_mode: Literal["auto", "uniform", "fps", "heatmap"] = "auto"

@@ -98,19 +98,20 @@ class CheckpointError(RuntimeError):
 
 #: the checkpoints shipped with the package, by name (see their JSON cards beside them)
 SHIPPED_CHECKPOINTS = {"panda": "rngnet_panda.pt", "panda-fast": "rngnet_panda_fast.pt",
-                       "panda-fast-64": "rngnet_panda_fast64.pt"}
+                       "panda-fast-64": "rngnet_panda_fast64.pt", "panda-kd": "rngnet_panda_kd.pt"}
 #: shipped checkpoints whose ``backend="auto"`` is int8 ONNX at their trained patch size: the fastest backend, and
 #: within 1 AP of fp32 on every test split (BENCHMARKS.md; seen / similar / novel: panda-fast -0.22 / -0.25 / -0.12,
 #: panda-fast-64 -0.86 / -0.28 / +0.21). An earlier half-width checkpoint lost 0.4-1.4 AP in int8, and the
 #: current ``panda`` was not measured in it, so it stays fp32.
-INT8_BY_DEFAULT = ("panda-fast", "panda-fast-64")
+INT8_BY_DEFAULT = ("panda-fast", "panda-fast-64", "panda-kd")  # panda-kd: -0.44 / -0.51 / -0.46 (2026-12-18)
 
 
 def default_checkpoint(name: str = "panda") -> Path:
     """A checkpoint shipped with the package (trained on the seen objects, Panda w_ref 0.06 m): ``panda`` (the
     half-width network, the default), ``panda-fast`` (quarter width, for the closed loop's frame rate) or
     ``panda-fast-64`` (panda-fast fine-tuned at S = 64; the others were trained at S = 32 and lose most of their
-    AP at 64)."""
+    AP at 64) or ``panda-kd`` (panda distilled into the quarter-width network: panda-fast's speed, within 0.9 AP of
+    panda in fp32 on every test split)."""
     if name not in SHIPPED_CHECKPOINTS:
         raise CheckpointError(f"no shipped RNGNet checkpoint named {name!r}; shipped: {', '.join(SHIPPED_CHECKPOINTS)}")
     return Path(str(resources.files("dyngrasp.rngnet") / "checkpoints" / SHIPPED_CHECKPOINTS[name]))
@@ -169,7 +170,8 @@ class RNGNetDetector:
     """RNGNet grasp detector (implements ``GraspDetector``).
 
     checkpoint: path of a ``model.pt``, or the name of a shipped one (None: ``panda``; ``panda-fast``: the
-    quarter-width network; ``panda-fast-64``: the same at S = 64; see :data:`SHIPPED_CHECKPOINTS`). gripper:
+    quarter-width network; ``panda-fast-64``: the same at S = 64; ``panda-kd``: panda distilled into the quarter-width
+    network; see :data:`SHIPPED_CHECKPOINTS`). gripper:
     sets w_ref (NGS), so a scaled gripper gets a proportionally larger receptive field without retraining.
     num_centers: patches per frame. patch_size: S (None: the size the checkpoint was trained at; another size
     costs most of the AP of the shipped checkpoints). center_mode: ``auto`` (uniform inside ``mask`` when given,
