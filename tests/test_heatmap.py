@@ -155,3 +155,14 @@ def test_rngnet_heatmap_mode(tmp_path):
     assert det.resolved()["heatmap"] == str(p)
     with pytest.raises((OptionError, HeatmapError)):
         make_detector("rngnet", {"center_mode": "heatmap", "heatmap": str(tmp_path / "nope.pt")})
+
+
+def test_the_shipped_heatmap_loads_and_guides_the_detector():
+    from dyngrasp.rngnet.detector import RNGNetDetector
+
+    net, ck = load_heatmap()  # "panda", shipped
+    assert ck["config"]["stride"] == 8 and "optimizer" not in ck
+    rgb, depth, _ = _image(np.random.default_rng(2))
+    det = RNGNetDetector("panda-fast", center_mode="heatmap", num_centers=8)
+    assert 1 <= len(det.centres(RGBDFrame(rgb, depth, K, np.eye(4)))) <= 8
+    assert det.resolved()["heatmap"].endswith("heatmap_panda.pt")
