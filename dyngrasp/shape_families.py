@@ -174,22 +174,20 @@ def _mug(rng: np.random.Generator, index: int) -> list[Part]:
     return parts
 
 
-def _bowl(rng: np.random.Generator, index: int) -> list[Part]:
-    r = SIZE_RULES["bowl"]
+def _dish(rng: np.random.Generator, family: str, length_key: str, base: float) -> list[Part]:
+    """A base disc ``base`` (m) thick and a wall of MAX_PARTS - 1 boxes leaning outwards: a bowl or a plate."""
+    r = SIZE_RULES[family]
     rb, tilt = _uniform(rng, r["base_radius"]), np.deg2rad(_uniform(rng, r["tilt_deg"]))
-    L, t = _uniform(rng, r["wall_length"]), _uniform(rng, r["wall"])
-    base = 0.006
-    parts = [_cylinder(rb, base, (0.0, 0.0, base / 2))]
-    return parts + _cone_wall(rb - t / 2, base, tilt, L, t, MAX_PARTS - 1, 1)
+    L, t = _uniform(rng, r[length_key]), _uniform(rng, r["wall"])
+    return [_cylinder(rb, base, (0.0, 0.0, base / 2))] + _cone_wall(rb - t / 2, base, tilt, L, t, MAX_PARTS - 1, 1)
+
+
+def _bowl(rng: np.random.Generator, index: int) -> list[Part]:
+    return _dish(rng, "bowl", "wall_length", 0.006)
 
 
 def _plate(rng: np.random.Generator, index: int) -> list[Part]:
-    r = SIZE_RULES["plate"]
-    rb, tilt = _uniform(rng, r["base_radius"]), np.deg2rad(_uniform(rng, r["tilt_deg"]))
-    L, t = _uniform(rng, r["rim_length"]), _uniform(rng, r["wall"])
-    base = 0.005
-    parts = [_cylinder(rb, base, (0.0, 0.0, base / 2))]
-    return parts + _cone_wall(rb - t / 2, base, tilt, L, t, MAX_PARTS - 1, 1)
+    return _dish(rng, "plate", "rim_length", 0.005)
 
 
 def _thin_box(rng: np.random.Generator, index: int) -> list[Part]:
