@@ -41,10 +41,11 @@ __all__ = ["LatencyOptions", "LatencyModel", "Released", "MissingReferenceError"
 ReferenceKey = tuple[str, str, str, int, int]  # (detector, checkpoint, backend, patch size S, centres)
 
 #: Reference compute time (ms per frame: kernels on, kernels off) of a detector configuration, keyed by
-#: :func:`reference_key`. Only numbers printed in docs/benchmarks/rngnet-speed.md (runs of 2026-12-17: 2 cores of an
-#: AMD EPYC with AVX2, 2 threads, a 640x360 frame, median of 16 frames; the "total" column, "on / off" =
-#: dyngrasp.kernels compiled / NumPy). The page says the machine varies by up to 20 % between runs (a rerun gave
-#: panda-fast S=32 26.1 ms onnx-int8 and 31.1 ms onnx, line 78). Add a row only from a measurement on that machine.
+#: :func:`reference_key`. Only numbers printed in docs/benchmarks/rngnet-speed.md (runs of 2026-12-17, panda-kd's of
+#: 2026-12-18: 2 cores of an AMD EPYC with AVX2, 2 threads, a 640x360 frame, median of 16 frames; the "total" column,
+#: "on / off" = dyngrasp.kernels compiled / NumPy). The page says the machine varies by up to 20 % between runs (a
+#: rerun gave panda-fast S=32 26.1 ms onnx-int8 and 31.1 ms onnx, line 78). Add a row only from a measurement on that
+#: machine.
 REFERENCE_COMPUTE_MS: dict[ReferenceKey, tuple[float, float]] = {
     # table "Compiled CPU stages (2026-12-17)", 48 centres
     ("rngnet", "panda-fast", "eager", 32, 48): (60.2, 145.5),               # line 33
@@ -76,7 +77,8 @@ REFERENCE_COMPUTE_MS: dict[ReferenceKey, tuple[float, float]] = {
     ("rngnet", "panda-kd", "onnx", 32, 48): (29.8, 64.1),
     ("rngnet", "panda-kd", "onnx-int8", 32, 48): (26.2, 54.4),              # its auto backend
 }
-_REFERENCE_SOURCE = "docs/benchmarks/rngnet-speed.md (2026-12-17, 2 cores AMD EPYC AVX2, 2 threads, 48 centres)"
+_REFERENCE_SOURCE = ("docs/benchmarks/rngnet-speed.md (2026-12-17; panda-kd 2026-12-18; 2 cores AMD EPYC AVX2, "
+                     "2 threads, 48 centres)")
 
 #: file names of the checkpoints shipped in dyngrasp/rngnet/checkpoints/ (dyngrasp.rngnet.detector's
 #: SHIPPED_CHECKPOINTS, repeated here so that this module does not import torch; tests/test_latency.py compares them)
