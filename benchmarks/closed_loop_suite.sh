@@ -59,7 +59,7 @@ for step in $STEPS; do case $step in
              --seed 0 --set conveyor.speed=$v
          fi
        done ;;
-  clutter) bench clutter_rgbd --env ClutterGrasp-v0 --policy closed_loop --episodes 10 --seed 0 ;;
+  clutter) bench clutter_rgbd --env ClutterGrasp-v0 --policy closed_loop --episodes 50 --seed 0 ;;
   oclutter) bench clutter_oracle --env ClutterGrasp-v0 --policy closed_loop --policy-arg detector=oracle \
         --episodes 50 --seed 0 "${STATE[@]}" ;;
   *) echo "unknown step $step" >&2; exit 2 ;;
