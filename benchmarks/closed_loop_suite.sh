@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # The closed-loop results of docs/benchmarks/closed-loop.md (issue 15): seeds 0-49 (sweeps, ablation cells, the
-# motion families, the stereo row and RGB-D clutter: 20 or 10 episodes from seed 0), latency auto, 2 worker processes. Each command resumes from its JSONL
+# motion families and the stereo row: 20 episodes from seed 0), latency auto, 2 worker processes. Each command resumes
+# from its JSONL
 # stream, so the suite can be stopped and started again. The sweep's 0.05 and 0.15 m/s cells of the RGB-D tier and
 # the ablation's "full" cells are the first 20 seeds of the 50-episode runs (c5, c15, hh).
 # Usage: bash benchmarks/closed_loop_suite.sh [OUT_DIR] [STEP ...]
