@@ -37,7 +37,7 @@ import trimesh
 from . import shape_families
 
 __all__ = ["CatalogueObject", "catalogue", "object_names", "get_object", "SPLITS", "pybullet_data_path",
-           "family_of", "FAMILIES", "NOVEL_FAMILIES"]
+           "family_of", "FAMILIES", "NOVEL_FAMILIES", "folder_signature"]
 
 SPLITS = ("seen", "similar", "novel", "all")
 DENSITY = 500.0  # kg/m^3
@@ -370,9 +370,33 @@ def catalogue(source: str = "seen") -> list[CatalogueObject]:
     looks_like_path = "/" in source or "\\" in source or source.startswith(".") or Path(source).exists()
     if not looks_like_path:
         raise ValueError(f"objects={source!r}: expected one of {', '.join(SPLITS)} or a folder path")
-    objs = _user_folder(Path(source).expanduser())
+    path = Path(source).expanduser()
+    objs = list(_user_folder_cached(str(path.resolve()), folder_signature(path)))
     _register_user_objects(objs)
     return objs
+
+
+def folder_signature(path: str | Path) -> tuple[tuple[str, int, int], ...]:
+    """(path inside the folder, size in bytes, mtime in ns) of every file under ``path``, hidden ones skipped: what a
+    load of the folder is cached under, so an edited file is read again. ``()`` for a path that is not a folder."""
+    root = Path(path).expanduser()
+    if not root.is_dir():
+        return ()
+    out = []
+    for f in sorted(p for p in root.rglob("*") if p.is_file()):
+        rel = f.relative_to(root)
+        if not any(part.startswith(".") for part in rel.parts):
+            st = f.stat()
+            out.append((rel.as_posix(), st.st_size, st.st_mtime_ns))
+    return tuple(out)
+
+
+@functools.lru_cache(maxsize=8)
+def _user_folder_cached(path: str, signature: tuple) -> tuple[CatalogueObject, ...]:
+    """:func:`_user_folder`, loaded once per folder and content (``signature``: :func:`folder_signature`); an
+    evaluation job asks for its folder once per scene."""
+    del signature  # the cache key only
+    return tuple(_user_folder(Path(path)))
 
 
 #: the objects of the user folders loaded in this process, by name: :func:`get_object` finds them there

@@ -266,10 +266,23 @@ def _canonical(mesh: trimesh.Trimesh) -> trimesh.Trimesh:
     return trimesh.Trimesh(vertices=v[order], faces=f, process=False)
 
 
+def _manifold_union(meshes: list[trimesh.Trimesh]) -> trimesh.Trimesh:
+    """The boolean union of closed meshes by manifold3d (float32 vertices, as its Mesh holds them), merged pairwise
+    in a cascade (trimesh's ``reduce_cascade``: the order trimesh's own manifold engine uses)."""
+    import manifold3d
+    from trimesh.iteration import reduce_cascade
+
+    solids = [manifold3d.Manifold(mesh=manifold3d.Mesh(vert_properties=np.asarray(m.vertices, dtype=np.float32),
+                                                       tri_verts=np.asarray(m.faces, dtype=np.uint32)))
+              for m in meshes]
+    out = reduce_cascade(lambda a, b: a + b, solids).to_mesh()
+    return trimesh.Trimesh(vertices=out.vert_properties, faces=out.tri_verts, process=False)
+
+
 @functools.lru_cache(maxsize=512)
 def _union_cached(parts: tuple[Part, ...]) -> trimesh.Trimesh:
     meshes = [part_mesh(p) for p in parts]
-    m = meshes[0] if len(meshes) == 1 else trimesh.boolean.union(meshes, engine="manifold")
+    m = meshes[0] if len(meshes) == 1 else _manifold_union(meshes)
     m = _canonical(m)
     if not m.is_watertight or m.volume <= 0:
         raise ValueError(f"the union of {len(parts)} parts is not a closed, outward-facing surface")

@@ -25,6 +25,7 @@ under the platformdirs user cache (``$DYNGRASP_CACHE`` overrides the root). No t
 
 from __future__ import annotations
 
+import functools
 import os
 import zlib
 from collections.abc import Callable, Iterator
@@ -138,19 +139,24 @@ def build_test_scene(split: str, scene_index: int, views: int = 4, width: int = 
 
 def folder_hash(folder: str | os.PathLike) -> str:
     """Short sha1 of a folder's content: every file's path inside it and its bytes (hidden files skipped), so a
-    cached scene of a folder is rebuilt when any mesh, URDF or texture changes."""
-    import hashlib
+    cached scene of a folder is rebuilt when any mesh, URDF or texture changes. The bytes are read once per
+    :func:`dyngrasp.objects.folder_signature` (sizes and mtimes), not once per scene."""
+    from dyngrasp.objects import folder_signature
 
     root = Path(folder).expanduser()
     if not root.is_dir():
         raise NotADirectoryError(f"objects={str(folder)!r} is not a folder of .urdf/.obj files")
+    return _content_hash(str(root.resolve()), folder_signature(root))
+
+
+@functools.lru_cache(maxsize=8)
+def _content_hash(root: str, signature: tuple[tuple[str, int, int], ...]) -> str:
+    import hashlib
+
     h = hashlib.sha1()
-    for f in sorted(p for p in root.rglob("*") if p.is_file()):
-        rel = f.relative_to(root)
-        if any(part.startswith(".") for part in rel.parts):
-            continue
-        h.update(rel.as_posix().encode() + b"\0")
-        h.update(f.read_bytes())
+    for rel, _, _ in signature:
+        h.update(rel.encode() + b"\0")
+        h.update((Path(root) / rel).read_bytes())
     return h.hexdigest()[:12]
 
 
