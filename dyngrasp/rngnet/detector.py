@@ -243,10 +243,10 @@ class RNGNetDetector:
         self.gripper, self.num_centers, self.center_mode = gripper, int(num_centers), center_mode
         self.heatmap_net = self.heatmap_path = self.last_heat = None
         if center_mode == "heatmap":
-            from .heatmap import SHIPPED_HEATMAPS, load_heatmap
+            from .heatmap import heatmap_path, load_heatmap
 
             self.heatmap_net, _ = load_heatmap(heatmap)
-            self.heatmap_path = SHIPPED_HEATMAPS.get("panda" if heatmap is None else str(heatmap), Path(str(heatmap)))
+            self.heatmap_path = heatmap_path(heatmap)
         self.top_k, self.collision_check, self.nms, self.seed = int(top_k), collision_check, nms, seed
         if backend == "auto":
             import importlib.util

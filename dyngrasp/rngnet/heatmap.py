@@ -26,7 +26,8 @@ import torch.nn as nn
 import torch.nn.functional as F
 
 __all__ = ["HeatmapConfig", "HeatmapNet", "heatmap_input", "heatmap_targets", "focal_loss", "peak_pixels",
-           "peak_centres", "load_heatmap", "save_heatmap", "SHIPPED_HEATMAPS", "HEATMAP_FORMAT", "HeatmapError"]
+           "peak_centres", "heatmap_path", "load_heatmap", "save_heatmap", "SHIPPED_HEATMAPS", "HEATMAP_FORMAT",
+           "HeatmapError"]
 
 HEATMAP_FORMAT = 1
 CHECKPOINT_DIR = Path(__file__).parent / "checkpoints"
@@ -181,10 +182,15 @@ def save_heatmap(path: str | Path, net: HeatmapNet, extra: dict[str, Any] | None
     tmp.replace(p)
 
 
+def heatmap_path(checkpoint: str | Path | None = None) -> Path:
+    """The file of a heatmap checkpoint: a path, or a shipped name of :data:`SHIPPED_HEATMAPS` (None: ``panda``)."""
+    name = "panda" if checkpoint is None else str(checkpoint)
+    return SHIPPED_HEATMAPS.get(name, Path(name))
+
+
 def load_heatmap(checkpoint: str | Path | None = None) -> tuple[HeatmapNet, dict[str, Any]]:
     """A heatmap network in eval mode and its checkpoint dict: a path, or a shipped name (None: ``panda``)."""
-    name = "panda" if checkpoint is None else str(checkpoint)
-    p = SHIPPED_HEATMAPS.get(name, Path(name))
+    p = heatmap_path(checkpoint)
     if not p.exists():
         shipped = ", ".join(SHIPPED_HEATMAPS)
         raise HeatmapError(f"heatmap checkpoint {str(p)!r} not found (shipped: {shipped}; train one with "
