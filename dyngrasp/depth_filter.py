@@ -13,6 +13,8 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
+from . import kernels
+
 NOISE_FLOOR = 1e-3  # m: depth noise below this is left alone by denoise_depth (a clean render estimates as 0)
 
 
@@ -21,12 +23,14 @@ def estimate_depth_noise(depth: np.ndarray, stride: int = 2) -> float:
     (every ``stride``-th row, pixels with depth only) over sqrt(6), scaled to a standard deviation. Depth edges
     are outliers the median ignores, and a smooth surface's second difference is ~0, so a clean render gives
     ~0 and sigma-noise gives ~sigma."""
-    d = np.asarray(depth, dtype=np.float32)[::stride]
-    a, b, c = d[:, :-2], d[:, 1:-1], d[:, 2:]
-    ok = (a > 0) & (b > 0) & (c > 0)
-    if ok.sum() < 100:
+    if kernels.ENABLED:
+        lap = kernels.second_differences(depth, stride)
+    else:
+        d = np.asarray(depth, dtype=np.float32)[::stride]
+        a, b, c = d[:, :-2], d[:, 1:-1], d[:, 2:]
+        lap = np.abs((a - 2 * b + c)[(a > 0) & (b > 0) & (c > 0)])
+    if len(lap) < 100:
         return 0.0
-    lap = np.abs((a - 2 * b + c)[ok])
     return float(1.4826 * np.median(lap) / np.sqrt(6.0))
 
 

@@ -1,5 +1,5 @@
-"""Compiled loops (Numba) of the detector's CPU stages: farthest-point sampling, the gripper point-box test and
-grasp NMS, and :class:`LoopSet`, the one way a module of dyngrasp compiles its loops (:mod:`dyngrasp.pointcloud`
+"""Compiled loops (Numba) of the detector's CPU stages: farthest-point sampling, the gripper point-box test,
+grasp NMS, the patch gather and the depth noise's second differences, and :class:`LoopSet`, the one way a module of dyngrasp compiles its loops (:mod:`dyngrasp.pointcloud`
 compiles its voxel filter and plane scoring with it).
 
 Each kernel gives the answer of a NumPy function elsewhere in the package (named in its docstring, and held
@@ -28,6 +28,7 @@ from typing import Any
 import numpy as np
 
 CELL = 0.5  # box_free_kernel's grid cell side over the largest bounding-ball radius (measured: 0.25-0.5 best)
+CULL_SLACK = 1e-4  # m: box_free_kernel skips a cell only when it is this far outside the box's slabs
 ENABLED = importlib.util.find_spec("numba") is not None and os.environ.get("DYNGRASP_KERNELS", "1") != "0"
 
 __all__ = ["ENABLED", "LoopSet", "cache_lock", "file_lock", "fps_indices", "box_free_kernel", "nms_kernel"]
@@ -122,10 +123,13 @@ def _signatures(t: Any) -> dict[str, list[tuple]]:
         "_box_free": [(f8[:, ::1], f4[:, ::1], f4[:, ::1], f4[::1], f4[::1], f4[::1], f8[:, ::1], f8,
                        *(f4,) * 9, t.int64)],
         "_nms": [(f8[:, ::1], f8[:, ::1], t.int64[::1], f8, f8, t.boolean)],
+        "_gather": [(f4[:, ::1], t.uint8[:, :, ::1], t.int64[:, ::1], t.int64[:, ::1], t.boolean[:, ::1],
+                     t.boolean[:, ::1], f8, f8, f8, f8, f4[:, ::1], f4, f4[:, :, :, ::1])],
+        "_second_differences": [(f4[:, ::1], t.int64, f4[::1])],
     }
 
 
-_LOOPS = LoopSet(globals(), ("_fps", "_box_free", "_nms"), _signatures, __file__)
+_LOOPS = LoopSet(globals(), ("_fps", "_box_free", "_nms", "_gather", "_second_differences"), _signatures, __file__)
 _ready = _LOOPS.ready
 
 
@@ -206,6 +210,12 @@ def _box_free(P, T, Rc, hw, hw_lo, hw_hi, centres, rmax, x_lo, x_hi, xf_lo, xf_h
             fill[cid[j]] += 1
             for k in range(3):
                 Q[k, q] = P[k, j]
+    # the bounds of every point the exact test can count or hit, in box coordinates, padded by CULL_SLACK
+    # against the float32 rounding of the pair arithmetic
+    x_min = min(x_lo, xf_lo, xp_lo) - CULL_SLACK
+    x_max = max(x_hi, xf_hi, xp_hi) + CULL_SLACK
+    z_max = zh + CULL_SLACK
+    hw_max = np.maximum(hw, hw_hi) + CULL_SLACK
     for g in range(n):
         a = np.empty(3, np.int64)
         b = np.empty(3, np.int64)
@@ -216,23 +226,43 @@ def _box_free(P, T, Rc, hw, hw_lo, hw_hi, centres, rmax, x_lo, x_hi, xf_lo, xf_h
         r0, r1, r2, r3, r4, r5, r6, r7, r8 = (Rc[0, g], Rc[1, g], Rc[2, g], Rc[3, g], Rc[4, g], Rc[5, g],
                                               Rc[6, g], Rc[7, g], Rc[8, g])
         hwp, flo, fhi = hw[g], hw_lo[g], hw_hi[g]
+        # a cell is skipped when it lies outside the slab of the box along one of the box's axes (none of its
+        # points can pass the exact test below): along axis u the cell spans its centre's coordinate +- half its
+        # side times sum |u_k|
+        e = 0.5 * cell
+        ex = e * (abs(r0) + abs(r3) + abs(r6))
+        ey = e * (abs(r1) + abs(r4) + abs(r7))
+        ez = e * (abs(r2) + abs(r5) + abs(r8))
         inner = 0
         col = False
         for c0 in range(a[0], b[0] + 1):
+            q0 = lo[0] + (c0 + 0.5) * cell - t0
             for c1 in range(a[1], b[1] + 1):
+                q1 = lo[1] + (c1 + 0.5) * cell - t1
                 base = (c0 * dims[1] + c1) * dims[2]
-                for j in range(start[base + a[2]], start[base + b[2] + 1]):
-                    dx, dy, dz = Q[0, j] - t0, Q[1, j] - t1, Q[2, j] - t2
-                    z = abs(dx * r2 + dy * r5 + dz * r8)
-                    if not z < zh:
+                for c2 in range(a[2], b[2] + 1):
+                    q2 = lo[2] + (c2 + 0.5) * cell - t2
+                    if abs(q0 * r2 + q1 * r5 + q2 * r8) - ez > z_max:
                         continue
-                    x = dx * r0 + dy * r3 + dz * r6
-                    y = abs(dx * r1 + dy * r4 + dz * r7)
-                    if z < zi and x > x_lo and x < x_hi and y <= hwp:
-                        inner += 1
-                    if z < zhm and ((x > xf_lo and x < xf_hi and y > flo and y < fhi)
-                                    or (x > xp_lo and x <= xp_hi and y < fhi)):
-                        col = True
+                    if abs(q0 * r1 + q1 * r4 + q2 * r7) - ey > hw_max[g]:
+                        continue
+                    xc = q0 * r0 + q1 * r3 + q2 * r6
+                    if xc - ex > x_max or xc + ex < x_min:
+                        continue
+                    for j in range(start[base + c2], start[base + c2 + 1]):
+                        dx, dy, dz = Q[0, j] - t0, Q[1, j] - t1, Q[2, j] - t2
+                        z = abs(dx * r2 + dy * r5 + dz * r8)
+                        if not z < zh:
+                            continue
+                        x = dx * r0 + dy * r3 + dz * r6
+                        y = abs(dx * r1 + dy * r4 + dz * r7)
+                        if z < zi and x > x_lo and x < x_hi and y <= hwp:
+                            inner += 1
+                        if z < zhm and ((x > xf_lo and x < xf_hi and y > flo and y < fhi)
+                                        or (x > xp_lo and x <= xp_hi and y < fhi)):
+                            col = True
+                            break
+                    if col:
                         break
                 if col:
                     break
@@ -317,3 +347,70 @@ def nms_kernel(t: np.ndarray, R: np.ndarray, order: np.ndarray, translation_thre
     return _nms(np.ascontiguousarray(t, dtype=float).reshape(n, 3), np.ascontiguousarray(R, dtype=float).reshape(n, 9),
                 np.ascontiguousarray(order, dtype=np.int64), float(translation_thresh) ** 2,
                 float(np.cos(rotation_thresh)), bool(symmetric))
+
+
+# ---------------------------------------------------------------------------------------------- patches
+def _gather(depth, rgb, iu, iv, inside_u, inside_v, cx, cy, fx, fy, ref, wr, out):
+    m, size = iu.shape
+    for p in range(m):
+        r0, r1, r2 = ref[p, 0], ref[p, 1], ref[p, 2]
+        for i in range(size):  # patch row: image row iv[p, i]
+            v = iv[p, i]
+            yn = np.float64(v) + 0.5 - cy
+            for j in range(size):  # patch column: image column iu[p, j]
+                u = iu[p, j]
+                if inside_u[p, j] and inside_v[p, i]:
+                    z = depth[v, u]
+                    out[p, 0, i, j] = np.float32(rgb[v, u, 0]) / np.float32(255.0)
+                    out[p, 1, i, j] = np.float32(rgb[v, u, 1]) / np.float32(255.0)
+                    out[p, 2, i, j] = np.float32(rgb[v, u, 2]) / np.float32(255.0)
+                else:
+                    z = np.float32(0.0)
+                    out[p, 0, i, j] = out[p, 1, i, j] = out[p, 2, i, j] = np.float32(0.0)
+                if z > 0:
+                    x = np.float32((np.float64(u) + 0.5 - cx) * np.float64(z) / fx)
+                    y = np.float32(yn * np.float64(z) / fy)
+                    out[p, 3, i, j] = (x - r0) / wr
+                    out[p, 4, i, j] = (y - r1) / wr
+                    out[p, 5, i, j] = (z - r2) / wr
+                else:
+                    out[p, 3, i, j] = out[p, 4, i, j] = out[p, 5, i, j] = np.float32(0.0)
+
+
+def gather_kernel(depth: np.ndarray, rgb: np.ndarray, iu: np.ndarray, iv: np.ndarray, inside_u: np.ndarray,
+                  inside_v: np.ndarray, K: np.ndarray, ref: np.ndarray, wr: np.float32) -> np.ndarray:
+    """The patches (M, 6, S, S) float32 of :func:`dyngrasp.rngnet.patches.gather_patches` (bit for bit) from its
+    pixel indices: column ``iu`` (M, S) and row ``iv`` (M, S) of each patch column and row, whether they lie in
+    the image (``inside_u``, ``inside_v``), ``depth`` (H, W) float32 (m), ``rgb`` (H, W, 3) uint8, the patch
+    reference points ``ref`` (M, 3) float32 and the XYZ scale ``wr`` (float32)."""
+    _ready()
+    m, size = iu.shape
+    out = np.empty((m, 6, size, size), np.float32)
+    _gather(np.ascontiguousarray(depth, dtype=np.float32), np.ascontiguousarray(rgb, dtype=np.uint8),
+            np.ascontiguousarray(iu, dtype=np.int64), np.ascontiguousarray(iv, dtype=np.int64),
+            np.ascontiguousarray(inside_u, dtype=np.bool_), np.ascontiguousarray(inside_v, dtype=np.bool_),
+            float(K[0, 2]), float(K[1, 2]), float(K[0, 0]), float(K[1, 1]),
+            np.ascontiguousarray(ref, dtype=np.float32), np.float32(wr), out)
+    return out
+
+
+# ---------------------------------------------------------------------------------------------- depth noise
+def _second_differences(d, stride, out):
+    n = 0
+    for v in range(0, d.shape[0], stride):
+        for u in range(d.shape[1] - 2):
+            a, b, c = d[v, u], d[v, u + 1], d[v, u + 2]
+            if a > 0 and b > 0 and c > 0:
+                out[n] = abs(a - np.float32(2.0) * b + c)
+                n += 1
+    return n
+
+
+def second_differences(depth: np.ndarray, stride: int) -> np.ndarray:
+    """|a - 2 b + c| (float32) of the horizontal pixel triples with depth > 0 in every ``stride``-th row of
+    ``depth`` (H, W, m), row-major: the values :func:`dyngrasp.depth_filter.estimate_depth_noise` takes the median
+    of."""
+    _ready()
+    d = np.ascontiguousarray(depth, dtype=np.float32)
+    out = np.empty(max(((d.shape[0] + stride - 1) // stride) * max(d.shape[1] - 2, 0), 0), np.float32)
+    return out[:_second_differences(d, int(stride), out)]

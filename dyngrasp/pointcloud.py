@@ -124,8 +124,8 @@ def voxel_filter(points: np.ndarray, voxel: float, origin: Origin = "grid") -> n
 
 
 def voxel_cloud(depth: np.ndarray, K: np.ndarray, voxel: float, mask: np.ndarray | None = None) -> np.ndarray:
-    """``voxel_filter(deproject(depth, K, mask), voxel)`` (the same bits); compiled, it lifts the pixels straight
-    into reused buffers instead of building the (N, 3) cloud."""
+    """``voxel_filter(deproject(depth, K, mask), voxel)`` (the same bits); compiled, it hashes the pixels'
+    points into their cells in one pass (:func:`_cloud_cells`) instead of building the (N, 3) cloud."""
     if not kernels.ENABLED:
         return voxel_filter(deproject(depth, K, mask), voxel)
     _LOOPS.ready()
@@ -134,11 +134,31 @@ def voxel_cloud(depth: np.ndarray, K: np.ndarray, voxel: float, mask: np.ndarray
     use = mask is not None
     mk = np.ascontiguousarray(mask, dtype=np.bool_) if use else _NO_MASK2
     h, w = d.shape
-    px, py, pz, kx, ky, kz = _buffers("pixels", h * w, 6)
-    n = _lift(d, mk, use, _centres(w, K[0, 2]), _centres(h, K[1, 2]), float(K[0, 0]), float(K[1, 1]), float(voxel),
-              px, py, pz, kx, ky, kz)
-    keys, sums = _voxel_slots(px, py, pz, kx, ky, kz, n, *_tables(n))
-    return _centroids(keys, sums)
+    cu, cv = _centres(w, K[0, 2]), _centres(h, K[1, 2])
+    size = getattr(_local, "cloud_size", 1 << 15)  # this thread's last table size: frames of a stream are alike
+    while True:
+        tables = _cloud_tables(size, w)
+        used = _cloud_cells(d, mk, use, cu, cv, float(K[0, 0]), float(K[1, 1]), float(voxel), *tables)
+        if used != -1:
+            break
+        size *= 2
+    _local.cloud_size = size
+    if used == -2:  # a cell beyond the hash's range (a reading kilometres away): the NumPy path
+        return voxel_filter(deproject(depth, K, mask), voxel)
+    return _centroids(tables[4][:used], tables[5][:used])
+
+
+def _cloud_tables(size: int, width: int) -> tuple[np.ndarray, ...]:
+    """This thread's reused tables of :func:`_cloud_cells` for a hash of ``size`` slots and an image ``width``
+    pixels wide: hash keys and cells (size,), column keys and cells (width,), cell keys (C,) and sums (C, 4) for
+    C = 2/3 of size."""
+    ws = getattr(_local, "cloud_tables", None)
+    if ws is None or len(ws[0]) != size or len(ws[2]) != width:
+        c = (2 * size) // 3
+        ws = (np.empty(size, np.int64), np.empty(size, np.int64), np.empty(width, np.int64), np.empty(width, np.int64),
+              np.empty(c, np.int64), np.empty((c, 4)))
+        _local.cloud_tables = ws
+    return ws
 
 
 def _voxel_reference(pts: np.ndarray, voxel: float, o: np.ndarray | None) -> np.ndarray:
@@ -175,10 +195,27 @@ def _rank(keys: np.ndarray) -> np.ndarray:
 
 
 def _centroids(keys: np.ndarray, sums: np.ndarray) -> np.ndarray:
-    if len(keys) == 0:
+    """Centroids (x, y, z sums / count) of the cells (``keys`` distinct, ``sums`` (m, 4)) in key order: one value
+    sort of key * 2**b + position (as :func:`_inverse`) when they fit in 63 bits, else an arg-sort."""
+    n = len(keys)
+    if n == 0:
         return np.zeros((0, 3))
-    s = sums[np.argsort(keys)]
-    return s[:, :3] / s[:, 3:]
+    b = max(int(n - 1).bit_length(), 1)
+    if int(keys.min()) >= 0 and int(keys.max()) < 1 << (62 - b):
+        order = np.sort((keys << b) | np.arange(n, dtype=np.int64)) & ((1 << b) - 1)
+    else:
+        order = np.argsort(keys)
+    out = np.empty((n, 3))
+    _mean_rows(np.ascontiguousarray(sums), order, out)
+    return out
+
+
+def _mean_rows(sums, order, out):
+    """out[i] = sums[order[i], :3] / sums[order[i], 3] (the x, y, z sums of a cell over its count)."""
+    for i in range(len(order)):
+        j = order[i]
+        c = sums[j, 3]
+        out[i, 0], out[i, 1], out[i, 2] = sums[j, 0] / c, sums[j, 1] / c, sums[j, 2] / c
 
 
 _NO_MASK2 = np.zeros((1, 1), np.bool_)
@@ -207,24 +244,93 @@ def _tables(n: int) -> tuple[np.ndarray, np.ndarray]:
     return ws
 
 
-def _lift(depth, mask, use_mask, cu, cv, fx, fy, voxel, px, py, pz, kx, ky, kz):
-    """The points (x, y, z) of the pixels with a finite depth > 0 (inside ``mask`` when ``use_mask``), row-major,
-    packed at the front of px, py, pz, and their cells floor(p / voxel) in kx, ky, kz; returns their number.
-    x = cu[u] z / fx with cu[u] = u + 0.5 - cx, as :func:`deproject_pixels` computes it. Branch-free: every
-    pixel is written at the next free place, which only a counted pixel moves on."""
+#: the cells of :func:`_cloud_cells` are hashed by their coordinates plus _CELL_OFFSET, _CELL_BITS bits each (cells
+#: within 2**20 voxels of the camera: 5 km at 5 mm)
+_CELL_BITS = 21
+_CELL_OFFSET = 1 << (_CELL_BITS - 1)
+
+
+def _cloud_cells(depth, mask, use_mask, cu, cv, fx, fy, voxel, hash_keys, hash_cells, col_keys, col_cells,
+                 cell_keys, cell_sums):
+    """Hash the points of the pixels of ``depth`` with a finite depth > 0 (inside ``mask`` when ``use_mask``),
+    in row-major order, into voxel cells, in one pass: no point is stored. x = cu[u] z / fx with cu[u] = u + 0.5
+    - cx, as :func:`deproject_pixels` computes it; the cell is floor(p / voxel). Each point is added to its
+    cell's sums (x, y, z and count) one at a time in input order, as :func:`_voxel_reference` adds them.
+
+    The cells are numbered in the order they first appear (``cell_sums`` (C, 4), so the cells of the rows just
+    scanned stay in cache); the cell of a run of points is found where the run starts, first in ``col_keys`` /
+    ``col_cells`` (W,), the cell last seen in each column (a cell spans a few rows), else in the hash table
+    (``hash_keys`` / ``hash_cells``, open addressing, Fibonacci hashing, linear probing; its size a power of two).
+    ``cell_keys`` (C,) gets each cell's key, x-major, its coordinates less their minimum over the cells, the key
+    of :func:`_voxel_reference`. Returns the number of cells, -1 when they fill more than 2/3 of the table or
+    more than C (call again with larger ones) or -2 when a cell lies outside the hash's range."""
     h, w = depth.shape
-    n = 0
+    size = len(hash_keys)
+    bits = 0
+    while (1 << bits) < size:
+        bits += 1
+    shift = np.uint64(64 - bits)
+    limit = min((2 * size) // 3, len(cell_keys))
+    hash_keys[:] = -1
+    col_keys[:] = -1
+    top = np.int64(1) << _CELL_BITS
+    lo0 = lo1 = lo2 = top
+    hi0 = hi1 = hi2 = np.int64(-1)
+    cur = np.int64(-1)
+    cell = 0
+    used = 0
+    a0 = a1 = a2 = c = 0.0
     for v in range(h):
         for u in range(w):
             z = np.float64(depth[v, u])
-            good = (z > 0.0) & (z < np.inf)
-            if use_mask:
-                good = good & mask[v, u]
+            if not ((z > 0.0) & (z < np.inf)):
+                continue
+            if use_mask and not mask[v, u]:
+                continue
             x, y = cu[u] * z / fx, cv[v] * z / fy
-            px[n], py[n], pz[n] = x, y, z
-            kx[n], ky[n], kz[n] = np.floor(x / voxel), np.floor(y / voxel), np.floor(z / voxel)
-            n += np.int64(good)
-    return n
+            i0 = np.int64(np.floor(x / voxel)) + _CELL_OFFSET
+            i1 = np.int64(np.floor(y / voxel)) + _CELL_OFFSET
+            i2 = np.int64(np.floor(z / voxel)) + _CELL_OFFSET
+            if i0 < 0 or i0 >= top or i1 < 0 or i1 >= top or i2 < 0 or i2 >= top:
+                return -2
+            key = (i0 << (2 * _CELL_BITS)) | (i1 << _CELL_BITS) | i2
+            if key != cur:
+                if cur >= 0:
+                    cell_sums[cell, 0], cell_sums[cell, 1], cell_sums[cell, 2], cell_sums[cell, 3] = a0, a1, a2, c
+                if col_keys[u] == key:
+                    cell = col_cells[u]
+                else:
+                    slot = np.int64((np.uint64(key) * np.uint64(0x9E3779B97F4A7C15)) >> shift)
+                    while hash_keys[slot] != key and hash_keys[slot] != -1:
+                        slot = (slot + 1) & (size - 1)
+                    if hash_keys[slot] == -1:
+                        if used >= limit:
+                            return -1
+                        hash_keys[slot] = key
+                        hash_cells[slot] = used
+                        cell_sums[used, 0] = cell_sums[used, 1] = cell_sums[used, 2] = cell_sums[used, 3] = 0.0
+                        cell_keys[used] = key
+                        lo0, lo1, lo2 = min(lo0, i0), min(lo1, i1), min(lo2, i2)
+                        hi0, hi1, hi2 = max(hi0, i0), max(hi1, i1), max(hi2, i2)
+                        used += 1
+                    cell = hash_cells[slot]
+                a0, a1, a2, c = cell_sums[cell, 0], cell_sums[cell, 1], cell_sums[cell, 2], cell_sums[cell, 3]
+                cur = key
+            col_keys[u] = key
+            col_cells[u] = cell
+            a0 += x
+            a1 += y
+            a2 += z
+            c += 1.0
+    if cur >= 0:
+        cell_sums[cell, 0], cell_sums[cell, 1], cell_sums[cell, 2], cell_sums[cell, 3] = a0, a1, a2, c
+    m = (np.int64(1) << _CELL_BITS) - 1
+    s1, s2 = hi1 - lo1 + 1, hi2 - lo2 + 1
+    for k in range(used):
+        key = cell_keys[k]
+        cell_keys[k] = ((key >> (2 * _CELL_BITS)) - lo0) * s1 * s2 + (((key >> _CELL_BITS) & m) - lo1) * s2 \
+            + ((key & m) - lo2)
+    return used
 
 
 def _cell_keys(px, py, pz, shifted, o0, o1, o2, voxel, kx, ky, kz):
@@ -375,11 +481,14 @@ def _plane_counts(px, py, pz, normals, offsets, thresh):
 def _signatures(t: Any) -> dict[str, list[tuple]]:
     f8, b1, a1 = t.float64, t.boolean, t.float64[::1]
     return {
-        "_lift": [(d[:, ::1], b1[:, ::1], b1, a1, a1, f8, f8, f8, a1, a1, a1, a1, a1, a1) for d in (t.float32, f8)],
+        "_cloud_cells": [(d[:, ::1], b1[:, ::1], b1, a1, a1, f8, f8, f8, *(t.int64[::1],) * 5, f8[:, ::1])
+                         for d in (t.float32, f8)],
         "_cell_keys": [(a1, a1, a1, b1, f8, f8, f8, f8, a1, a1, a1)],
         "_voxel_slots": [(a1, a1, a1, a1, a1, a1, t.int64, t.int64[::1], f8[:, ::1])],
         "_plane_counts": [(a1, a1, a1, f8[:, ::1], a1, f8)],
+        "_mean_rows": [(f8[:, ::1], t.int64[::1], f8[:, ::1])],
     }
 
 
-_LOOPS = kernels.LoopSet(globals(), ("_lift", "_cell_keys", "_voxel_slots", "_plane_counts"), _signatures, __file__)
+_LOOPS = kernels.LoopSet(globals(), ("_cloud_cells", "_cell_keys", "_voxel_slots", "_plane_counts", "_mean_rows"),
+                         _signatures, __file__)

@@ -161,3 +161,31 @@ def test_cache_lock_excludes_other_processes(tmp_path, monkeypatch):
     finally:
         holder.wait(timeout=60)
     assert waited > 1.0 and (tmp_path / kernels.LOCK_NAME).exists()
+
+
+def test_gather_kernel_gives_the_reference_patches(reference):
+    """Patches inside and across the image border, NGS and raw XYZ, two sizes: the same bits."""
+    from dyngrasp.rngnet.patches import gather_patches, lift_pixels
+
+    rng = np.random.default_rng(6)
+    d = _depth(rng)
+    rgb = rng.integers(0, 256, (*d.shape, 3), dtype=np.uint8)
+    uv = np.stack([rng.integers(0, 640, 40), rng.integers(0, 360, 40)], axis=1).astype(float)
+    uv[:4] = [[0, 0], [639, 359], [3, 200], [600, 5]]  # patches that leave the image
+    c = lift_pixels(d, K, uv)
+    c = c[c[:, 2] > 0]
+    for size in (16, 33):
+        for centred in (True, False):
+            a = gather_patches(rgb, d, K, c, 0.06, size, centred=centred)
+            b = reference(gather_patches, rgb, d, K, c, 0.06, size, centred=centred)
+            assert a.dtype == np.float32 and a.tobytes() == b.tobytes()
+
+
+def test_second_differences_give_the_reference_noise(reference):
+    from dyngrasp.depth_filter import estimate_depth_noise
+
+    rng = np.random.default_rng(7)
+    for d in (_depth(rng), _depth(rng).astype(np.float64), np.zeros((6, 9), np.float32)):
+        for stride in (1, 2, 3):
+            assert estimate_depth_noise(d, stride) == reference(estimate_depth_noise, d, stride)
+    assert 0.0015 < estimate_depth_noise(_depth(rng)) < 0.0025  # the 2 mm of noise _depth adds

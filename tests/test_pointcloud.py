@@ -145,6 +145,23 @@ def test_voxel_filter_fast_equals_reference(paths):
     assert paths(voxel_cloud, np.zeros((4, 5), np.float32), K, 0.005, fast=True).shape == (0, 3)
 
 
+@needs_numba
+def test_voxel_cloud_grows_its_table_and_takes_far_readings(paths):
+    """More cells than the compiled path's first hash table holds (it grows and starts again), and a reading
+    beyond the range of its cell keys (it hands the frame to the NumPy path): the same cells as the reference."""
+    rng = np.random.default_rng(5)
+    d = rng.uniform(0.3, 3.0, (360, 640)).astype(np.float32)  # about 200 000 cells at 2 mm
+    for voxel in (0.002, 0.005):
+        a = paths(voxel_cloud, d, K, voxel, fast=True)
+        np.testing.assert_array_equal(a, paths(voxel_cloud, d, K, voxel, fast=False))
+        if voxel == 0.002:
+            assert len(a) > 100_000
+    far = np.where(np.arange(640) == 7, 6000.0, d).astype(np.float32)  # 6 km: 1.2e6 cells of 5 mm out
+    a = paths(voxel_cloud, far, K, 0.005, fast=True)
+    np.testing.assert_array_equal(a, paths(voxel_cloud, far, K, 0.005, fast=False))
+    assert a[:, 2].max() > 5000.0
+
+
 def test_rank_is_uniques_inverse():
     rng = np.random.default_rng(3)
     for keys in (rng.integers(0, 50, 1000), rng.integers(0, 1 << 60, 1000), np.array([7])):

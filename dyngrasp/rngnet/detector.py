@@ -379,10 +379,8 @@ class RNGNetDetector:
         t2 = time.perf_counter()
         g = decode(out, c, w if self.normalise else self.trained_w_ref, self.gamma, self.beta, self.gripper,
                    self.top_k, depth=self.grasp_depth)
-        if self.width_margin > 0 and len(g):
-            g = GraspSet(g.translations, g.rotations,
-                         np.minimum(g.widths + 2.0 * self.width_margin, self.gripper.max_width), g.depths, g.scores,
-                         g.object_ids, g.frame, g.heights)
+        if self.width_margin > 0 and len(g):  # g is decode's own, checked set: widen it in place (widths stay >= 0)
+            g.widths = np.minimum(g.widths + 2.0 * self.width_margin, self.gripper.max_width)
         if self.collision_check and len(g):
             # no noise margin on the boxes: shrinking them by 2x the residual noise lost AP (19.8 -> 17.8)
             ok = collision_free(g, cloud if cloud is not None else np.zeros((0, 3)), self.gripper, voxel=0.0)

@@ -149,6 +149,11 @@ def gather_patches(rgb: np.ndarray, depth: np.ndarray, K: np.ndarray, centres: n
     inside = inside_u & inside_v
     iu = np.where(inside_u, iu, 0).astype(np.int64)  # any pixel index will do outside: those values are masked
     iv = np.where(inside_v, iv, 0).astype(np.int64)
+    wr = np.float32(w_ref) if centred else np.float32(1)
+    ref = c if centred else np.zeros_like(c)
+    if kernels.ENABLED:
+        return kernels.gather_kernel(depth, rgb, iu[:, 0, :], iv[:, :, 0], inside_u[:, 0, :], inside_v[:, :, 0], K,
+                                     ref, wr)
     flat = iv * w + iu  # (M, S, S)
     out = np.empty((m, 6, size, size), np.float32)
     zz = np.asarray(depth, dtype=np.float32).reshape(-1).take(flat)
@@ -165,8 +170,6 @@ def gather_patches(rgb: np.ndarray, depth: np.ndarray, K: np.ndarray, centres: n
     x = ((iu + 0.5 - K[0, 2]) * zz / K[0, 0]).astype(np.float32)
     y = ((iv + 0.5 - K[1, 2]) * zz / K[1, 1]).astype(np.float32)
     valid = zz > 0
-    wr = np.float32(w_ref) if centred else np.float32(1)
-    ref = c if centred else np.zeros_like(c)
     out[:, 3] = np.where(valid, (x - ref[:, 0, None, None]) / wr, np.float32(0))
     out[:, 4] = np.where(valid, (y - ref[:, 1, None, None]) / wr, np.float32(0))
     out[:, 5] = np.where(valid, (zz - ref[:, 2, None, None]) / wr, np.float32(0))
