@@ -1,6 +1,6 @@
 """Compiled loops (Numba) of the detector's CPU stages: farthest-point sampling, the gripper point-box test,
-grasp NMS, the patch gather and the depth noise's second differences, and :class:`LoopSet`, the one way a module of dyngrasp compiles its loops (:mod:`dyngrasp.pointcloud`
-compiles its voxel filter and plane scoring with it).
+grasp NMS, the patch gather and the depth noise's second differences, and :class:`LoopSet`, the one way a module
+of dyngrasp compiles its loops (:mod:`dyngrasp.pointcloud` compiles its voxel cloud and plane scoring with it).
 
 Each kernel gives the answer of a NumPy function elsewhere in the package (named in its docstring, and held
 equal to it by ``tests/test_kernels.py``); the NumPy function stays the reference and is what runs when Numba
