@@ -3,14 +3,16 @@
     python benchmarks/rngnet_int8.py [--scenes 10] [--patch-size 32] [--num-centers 256] [--top-k 10]
         [--variants onnx bf16 int8-stages int8-stages-stem int8-convs int8-all] [--out int8.json]
 
-Each variant runs the same detector (the shipped checkpoint; ``--num-centers`` centres, top ``--top-k``) on
-the first ``--scenes`` validation scenes (``TestSet("val")``: seen objects, never test scenes), alone and
-with :class:`dyngrasp.detection.HandFilter`, under the AP evaluator's default protocol. ``onnx`` and
-``bf16`` are the detector's backends; ``int8-*`` are ONNX Runtime int8 models of
-:func:`dyngrasp.rngnet.quantize.quantize_network` calibrated on the shipped calibration frames:
-``stages`` (the residual stages' convolutions), ``stages-stem`` (and the stem), ``convs`` (every
-convolution) and ``all`` (every operator: the ``onnx-int8`` backend). Prints AP / AP0.8 / AP0.4 and the
-median network time per frame; the times come from one process, so compare them as ratios.
+Each variant runs the same detector (the shipped checkpoint; ``--num-centers`` centres, top ``--top-k``) on the
+first ``--scenes`` validation scenes (``TestSet("val")``: seen objects, never test scenes), alone and with
+:class:`dyngrasp.detection.HandFilter`, under the AP evaluator's default protocol. ``onnx`` and ``bf16`` are the
+detector's backends; ``int8-*`` are ONNX Runtime int8 models of :func:`dyngrasp.rngnet.quantize.quantize_network`
+calibrated on the shipped calibration frames: ``stages`` (the residual stages' convolutions), ``stages-stem`` (and
+the stem), ``convs`` (every convolution) and ``all`` (every operator: the ``onnx-int8`` backend), ``all-percentile``
+/ ``all-entropy`` (its activation ranges from the 99.999th percentile or by entropy instead of the extremes) and
+``all-fp32-ends`` (all but the stem and the heads' matrix products; ``-stem`` and ``-heads`` keep one of them in
+fp32). ``--no-hand``: without the HandFilter rows. Prints AP / AP0.8 / AP0.4 and the median network time per frame;
+the times come from one process, so compare them as ratios.
 """
 
 from __future__ import annotations
@@ -25,7 +27,13 @@ import torch
 
 RECIPES = {"int8-stages": {"parts": ("/stages.",), "all_ops": False},
            "int8-stages-stem": {"parts": ("/stages.", "/stem/"), "all_ops": False},
-           "int8-convs": {"parts": ("",), "all_ops": False}, "int8-all": {"all_ops": True}}  # int8-all: onnx-int8
+           "int8-convs": {"parts": ("",), "all_ops": False}, "int8-all": {"all_ops": True, "keep_fp32": ()},
+           "int8-all-percentile": {"all_ops": True, "keep_fp32": (), "calibration": "percentile"},
+           "int8-all-entropy": {"all_ops": True, "keep_fp32": (), "calibration": "entropy"},
+           # every operator but the first convolution and / or the heads' matrix products (Gemm nodes)
+           "int8-all-fp32-ends": {"all_ops": True, "keep_fp32": ("/stem/", "Gemm")},
+           "int8-all-fp32-stem": {"all_ops": True, "keep_fp32": ("/stem/",)},
+           "int8-all-fp32-heads": {"all_ops": True, "keep_fp32": ("Gemm",)}}  # the onnx-int8 backend since v4
 
 
 class _Timed:
@@ -50,6 +58,7 @@ def main() -> None:
     ap.add_argument("--top-k", type=int, default=10)
     ap.add_argument("--checkpoint", default=None)
     ap.add_argument("--variants", nargs="+", default=["onnx", "bf16", *RECIPES])
+    ap.add_argument("--no-hand", action="store_true")
     ap.add_argument("--out", default=None)
     a = ap.parse_args()
     from dyngrasp.app.scene_sources import CachedTestScenes
@@ -75,7 +84,7 @@ def main() -> None:
                 return {k: torch.from_numpy(v) for k, v in zip(OUTPUTS, sess.run(None, {"patches": x.numpy()}))}
 
             det._forward = fwd
-        for hand in (False, True):
+        for hand in (False,) if a.no_hand else (False, True):
             timed = _Timed(HandFilter(det) if hand else det, det)
             r = eval_split(timed, "val", a.scenes, source=CachedTestScenes(), progress=False)
             net_s = timed.network_s

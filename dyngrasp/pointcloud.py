@@ -422,10 +422,12 @@ def fit_plane(points: np.ndarray, rng: np.random.Generator, thresh: float = 0.00
     tri = rng.integers(0, len(pts), (iters, 3))
     pa, pb, pc = pts[tri[:, 0]], pts[tri[:, 1]], pts[tri[:, 2]]
     normals = np.cross(pb - pa, pc - pa)  # row by row the same as one cross at a time
-    nn = np.array([np.linalg.norm(v) for v in normals])
+    # norms and dot products summed left to right, (a0 b0 + a1 b1) + a2 b2: the bits of np.linalg.norm and of a
+    # 3-vector @ on this package's NumPy, with no BLAS in the way
+    nn = np.sqrt((normals[:, 0] * normals[:, 0] + normals[:, 1] * normals[:, 1]) + normals[:, 2] * normals[:, 2])
     good = nn >= min_norm
     normals[good] /= nn[good, None]
-    offsets = np.array([normals[i] @ pa[i] for i in range(iters)])
+    offsets = (normals[:, 0] * pa[:, 0] + normals[:, 1] * pa[:, 1]) + normals[:, 2] * pa[:, 2]
     counts = _inlier_counts(pts, normals, offsets, thresh)
     counts[~good] = -1
     ib = int(np.argmax(counts))  # the first best, as a sequential search with a strict '>'

@@ -230,6 +230,33 @@ def test_int8_backend_is_built_once_and_tracks_fp32(tmp_path, monkeypatch):
     assert g.frame == "camera" and np.isfinite(g.scores).all()
 
 
+def test_int8_recipe_keeps_the_heads_matrix_products_in_fp32(tmp_path):
+    """The detector's recipe quantizes every operator but the Gemm nodes (the heads), whose weights stay float;
+    keep_fp32=() quantizes those too; an unknown calibration method is refused."""
+    pytest.importorskip("onnxruntime")
+    import onnx
+
+    from dyngrasp.rngnet.quantize import INT8_KEEP_FP32, quantize_network
+
+    _tiny_checkpoint(tmp_path / "m.pt")
+    net, _ = load_checkpoint(tmp_path / "m.pt")
+    patches = [np.random.default_rng(0).normal(size=(8, 6, 16, 16)).astype(np.float32)]
+
+    def int8_gemms(keep: tuple[str, ...]) -> tuple[int, int]:
+        g = onnx.load(str(quantize_network(net, 16, patches, tmp_path / f"q{len(keep)}.onnx", keep_fp32=keep))).graph
+        made_by = {o: n.op_type for n in g.node for o in n.output}
+        gemms = [n for n in g.node if n.op_type == "Gemm"]
+        return sum(made_by.get(n.input[1]) == "DequantizeLinear" for n in gemms), len(gemms)
+
+    assert INT8_KEEP_FP32 == ("Gemm",)
+    quantized, gemms = int8_gemms(INT8_KEEP_FP32)
+    assert gemms > 0 and quantized == 0
+    quantized, gemms = int8_gemms(())
+    assert quantized == gemms > 0
+    with pytest.raises(ValueError, match="calibration"):
+        quantize_network(net, 16, patches, tmp_path / "x.onnx", calibration="kl")
+
+
 def test_auto_backend_is_int8_only_where_it_was_measured_accurate(tmp_path, monkeypatch):
     """backend='auto': int8 ONNX for panda-fast at its trained S (32), fp32 ONNX at another S and for the
     half-width checkpoint or a user's."""

@@ -6,13 +6,14 @@ The patches come from the calibration frames shipped beside the checkpoint
 (``checkpoints/calibration_frames.npz``: training-distribution RGB-D images of seen objects, never
 test scenes), cut by the detector's own pipeline (centres, depth-adaptive patches, NGS).
 
-Every operator ONNX Runtime can quantize is quantized (convolutions, the heads' matrix products, the
-gates' products and the residual sums). For the shipped checkpoint that runs the network about 2.5x faster
-and costs 0.4-1.4 AP on the test splits (none on the 40 validation images; ``benchmarks/rngnet_int8.py``,
-BENCHMARKS.md), so fp32 ONNX stays the detector's default. The loss depends on the checkpoint: on the
-2026-12-15 checkpoint the same recipe lost 1.3-1.7 AP (calibrated then on 256 centres per frame), and
-quantizing only the convolutions (:data:`INT8_PARTS`, ``all_ops=False``) lost 0.1-0.5 at less speed. So
-measure a checkpoint of your own before you use this backend with it.
+Every operator ONNX Runtime can quantize is quantized (convolutions, the gates' products and the residual
+sums) except the heads' matrix products (:data:`INT8_KEEP_FP32`), which stay fp32: with them in int8 too (the
+recipe before 2026-12-18, version 3) ``panda-kd`` lost 0.42 AP on the 40 validation images against fp32, and with
+them in fp32 it gained 0.31, with a faster network (``benchmarks/rngnet_int8.py``, rngnet.md). On the test splits
+its int8 model is 0.26-0.70 AP below fp32 (rngnet.md). The loss depends on the checkpoint: on the 2026-12-15
+checkpoint the all-operator recipe lost 1.3-1.7 AP (calibrated then on 256 centres per frame), and quantizing
+only the convolutions (:data:`INT8_PARTS`, ``all_ops=False``) lost 0.1-0.5 at less speed. So measure a checkpoint
+of your own before you use this backend with it.
 
 The quantized model is cached as ``<cache root>/rngnet_int8/<key>.onnx``, keyed by the checkpoint's
 weights, the patch size, the calibration frames and this module's settings, so it is built once (a few
@@ -33,15 +34,19 @@ import torch
 
 from ..geometry import RGBDFrame
 
-__all__ = ["calibration_frames", "int8_model_path", "quantize_network", "INT8_PARTS", "CALIBRATION_FILE",
-           "CALIBRATION_CENTRES"]
+__all__ = ["calibration_frames", "int8_model_path", "quantize_network", "INT8_PARTS", "INT8_KEEP_FP32",
+           "CALIBRATION_FILE", "CALIBRATION_CENTRES"]
 
 #: with ``all_ops=False``: the ONNX Conv nodes quantized are those whose name holds one of these ("": every Conv)
 INT8_PARTS = ("",)
+#: the detector's recipe keeps the nodes whose name holds one of these in fp32: the heads' matrix products. On the
+#: validation scenes (panda-kd, 48 centres, 2026-12-18) that gave AP 84.44, against 83.62 with every operator in
+#: int8 and 84.04 in fp32, and a faster network than either (``benchmarks/rngnet_int8.py``, rngnet.md)
+INT8_KEEP_FP32 = ("Gemm",)
 #: patch centres per calibration frame (fixed, so the calibration does not depend on the detector's settings)
 CALIBRATION_CENTRES = 48
 CALIBRATION_FILE = "calibration_frames.npz"
-_VERSION = 3  # bump when the quantization recipe changes: cached models are rebuilt
+_VERSION = 4  # bump when the quantization recipe changes: cached models are rebuilt
 
 
 def _calibration_path(path: str | Path | None) -> Path:
@@ -67,7 +72,7 @@ def _cache_dir() -> Path:
 
 
 def _key(net: torch.nn.Module, patch_size: int, calib: Path) -> str:
-    h = hashlib.sha1(f"v{_VERSION}/S{patch_size}/all-ops".encode())
+    h = hashlib.sha1(f"v{_VERSION}/S{patch_size}/all-ops/fp32:{','.join(INT8_KEEP_FP32)}".encode())
     for k, v in net.state_dict().items():
         h.update(k.encode())
         h.update(v.detach().cpu().numpy().tobytes())
@@ -76,12 +81,15 @@ def _key(net: torch.nn.Module, patch_size: int, calib: Path) -> str:
 
 
 def quantize_network(net: torch.nn.Module, patch_size: int, patches: list[np.ndarray], out: str | Path,
-                     parts: tuple[str, ...] = INT8_PARTS, all_ops: bool = True) -> Path:
-    """Write the int8 QDQ model of ``net`` at ``patch_size``, calibrated on ``patches`` (a list of (N, 6, S, S)
-    float arrays, one ONNX Runtime calibration batch each), to ``out``. ``parts``: the Conv nodes whose name
-    holds one of these are quantized (``("",)``: every Conv) when ``all_ops`` is False; ``all_ops``
-    (default, the detector's recipe): every operator ONNX Runtime can, ``parts`` ignored. The other recipes
-    are for ``benchmarks/rngnet_int8.py``."""
+                     parts: tuple[str, ...] = INT8_PARTS, all_ops: bool = True, calibration: str = "minmax",
+                     keep_fp32: tuple[str, ...] = INT8_KEEP_FP32) -> Path:
+    """Write the int8 QDQ model of ``net`` at ``patch_size``, calibrated on ``patches`` (a list of (N, 6, S, S) float
+    arrays, one ONNX Runtime calibration batch each), to ``out``. ``parts``: the Conv nodes whose name holds one of
+    these are quantized (``("",)``: every Conv) when ``all_ops`` is False; ``all_ops`` (default, the detector's
+    recipe): every operator ONNX Runtime can, ``parts`` ignored, except the nodes whose name holds one of
+    ``keep_fp32`` (default :data:`INT8_KEEP_FP32`; ``()``: every operator). ``calibration``: how activation ranges
+    are set, ``minmax`` (the detector's recipe), ``percentile`` (99.999 %) or ``entropy``. The other recipes are for
+    ``benchmarks/rngnet_int8.py``."""
     import logging
 
     import onnx
@@ -112,8 +120,13 @@ def quantize_network(net: torch.nn.Module, patch_size: int, patches: list[np.nda
         fp32, pre = Path(tmp) / "fp32.onnx", Path(tmp) / "pre.onnx"
         fp32.write_bytes(export_onnx(net, patch_size))
         quant_pre_process(str(fp32), str(pre))
-        keep = [] if all_ops else [n.name for n in onnx.load(str(pre)).graph.node
-                                   if n.op_type == "Conv" and not any(k in n.name for k in parts)]
+        methods = {"minmax": CalibrationMethod.MinMax, "percentile": CalibrationMethod.Percentile,
+                   "entropy": CalibrationMethod.Entropy}
+        if calibration not in methods:
+            raise ValueError(f"calibration must be one of {', '.join(methods)}, got {calibration!r}")
+        nodes = onnx.load(str(pre)).graph.node
+        keep = ([n.name for n in nodes if any(k in n.name for k in keep_fp32)] if all_ops else
+                [n.name for n in nodes if n.op_type == "Conv" and not any(k in n.name for k in parts)])
         level = logging.getLogger().level
         logging.getLogger().setLevel(logging.ERROR)  # per-tensor notes on the 1-D weights of the fp32 heads
         try:
@@ -121,7 +134,7 @@ def quantize_network(net: torch.nn.Module, patch_size: int, patches: list[np.nda
             quantize_static(str(pre), str(tmp_out), _Reader(), quant_format=QuantFormat.QDQ, per_channel=True,
                             activation_type=QuantType.QUInt8, weight_type=QuantType.QInt8,
                             op_types_to_quantize=None if all_ops else ["Conv"], nodes_to_exclude=keep,
-                            calibrate_method=CalibrationMethod.MinMax)
+                            calibrate_method=methods[calibration])
         finally:
             logging.getLogger().setLevel(level)
         tmp_copy = out.with_name(f".{out.name}.{os.getpid()}.tmp")
