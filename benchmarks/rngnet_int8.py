@@ -8,11 +8,12 @@ first ``--scenes`` validation scenes (``TestSet("val")``: seen objects, never te
 :class:`dyngrasp.detection.HandFilter`, under the AP evaluator's default protocol. ``onnx`` and ``bf16`` are the
 detector's backends; ``int8-*`` are ONNX Runtime int8 models of :func:`dyngrasp.rngnet.quantize.quantize_network`
 calibrated on the shipped calibration frames: ``stages`` (the residual stages' convolutions), ``stages-stem`` (and
-the stem), ``convs`` (every convolution) and ``all`` (every operator: the ``onnx-int8`` backend), ``all-percentile``
-/ ``all-entropy`` (its activation ranges from the 99.999th percentile or by entropy instead of the extremes) and
-``all-fp32-ends`` (all but the stem and the heads' matrix products; ``-stem`` and ``-heads`` keep one of them in
-fp32). ``--no-hand``: without the HandFilter rows. Prints AP / AP0.8 / AP0.4 and the median network time per frame;
-the times come from one process, so compare them as ratios.
+the stem), ``convs`` (every convolution) and ``all`` (every operator: the ``onnx-int8`` backend until recipe version
+4), ``all-percentile`` / ``all-entropy`` (its activation ranges from the 99.999th percentile or by entropy instead
+of the extremes) and ``all-fp32-ends`` (all but the stem and the heads' matrix products; ``-stem`` and ``-heads``
+keep one of them in fp32; ``all-fp32-heads`` is the ``onnx-int8`` backend's recipe). ``--no-hand``: without the
+HandFilter rows. Prints AP / AP0.8 / AP0.4 and the median network time per frame; the times come from one process,
+so compare them as ratios.
 """
 
 from __future__ import annotations
