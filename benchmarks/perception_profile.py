@@ -1,6 +1,6 @@
 """Where the closed loop's perception time goes: one RGB-D frame, the Perceiver's stages timed separately.
 
-    .venv/bin/python benchmarks/perception_profile.py [--checkpoint panda-fast] [--threads 2] [--repeats 10]
+    .venv/bin/python benchmarks/perception_profile.py [--checkpoint panda-kd] [--threads 2] [--repeats 10]
 
 Runs the default closed loop for 70 control steps of a conveyor episode (seed 100, so the objects are in view),
 then times on that frame: the whole ``Perceiver.perceive`` (mask, detector, observed-clearance test), the mask
@@ -27,7 +27,7 @@ def _ms(fn, repeats: int) -> float:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--checkpoint", default="panda-fast")
+    ap.add_argument("--checkpoint", default="panda-kd")
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--repeats", type=int, default=10)
     args = ap.parse_args()

@@ -1,6 +1,6 @@
 """Per-frame latency of RNGNetDetector on this CPU, split into patch extraction / network / decode + NMS.
 
-    python benchmarks/rngnet_speed.py [--checkpoint panda,panda-fast,out/run/model.pt] [--repeats 15] [--threads 2]
+    python benchmarks/rngnet_speed.py [--checkpoint panda,panda-kd,out/run/model.pt] [--repeats 15] [--threads 2]
         [--out speed.json] [--kernels on,off] [--center-mode heatmap --heatmap panda]
 
 Frame: view 0 of seen test scene 0 (640 x 360). For S in (32, 64) and every backend of

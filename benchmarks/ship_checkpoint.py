@@ -1,7 +1,7 @@
 """Copy a trained RNGNet ``model.pt`` into the package as the shipped checkpoint, with its JSON card.
 
     python benchmarks/ship_checkpoint.py --run out/rngnet_main --data out/rngnet_data [--ap ap_seen.json ...] \\
-        [--name rngnet_panda_fast]
+        [--name rngnet_panda_kd]
 
 The card records the training data (scenes, images, labels, objects: seen split only), the budget
 (steps, patches, wall time, machine) and, when given, the AP results of ``dyngrasp eval-ap --out``.
@@ -27,7 +27,7 @@ def main() -> int:
     p.add_argument("--ap", nargs="*", default=[])
     p.add_argument("--note", default=None, help="free text recorded in the card")
     p.add_argument("--eval", default=None, help="the detector settings the AP files were measured with")
-    p.add_argument("--name", default="rngnet_panda", help="file stem: rngnet_panda, rngnet_panda_fast, ...")
+    p.add_argument("--name", default="rngnet_panda", help="file stem: rngnet_panda, rngnet_panda_kd, ...")
     p.add_argument("--dest", default=str(Path(__file__).resolve().parents[1] / "dyngrasp/rngnet/checkpoints"))
     a = p.parse_args()
     run, data = Path(a.run), Path(a.data)

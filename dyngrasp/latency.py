@@ -48,20 +48,6 @@ ReferenceKey = tuple[str, str, str, int, int]  # (detector, checkpoint, backend,
 #: machine.
 REFERENCE_COMPUTE_MS: dict[ReferenceKey, tuple[float, float]] = {
     # table "Compiled CPU stages (2026-12-17)", 48 centres
-    ("rngnet", "panda-fast", "eager", 32, 48): (60.2, 145.5),               # line 33
-    ("rngnet", "panda-fast", "channels-last", 32, 48): (60.8, 136.6),       # line 34
-    ("rngnet", "panda-fast", "bf16", 32, 48): (277.1, 352.3),               # line 35
-    ("rngnet", "panda-fast", "torchscript", 32, 48): (30.0, 69.0),          # line 36
-    ("rngnet", "panda-fast", "torchscript-bf16", 32, 48): (200.7, 299.9),   # line 37
-    ("rngnet", "panda-fast", "onnx", 32, 48): (30.6, 63.3),                 # line 38
-    ("rngnet", "panda-fast", "onnx-int8", 32, 48): (25.3, 48.2),            # line 39 (its auto backend)
-    ("rngnet", "panda-fast", "eager", 64, 48): (150.0, 147.8),              # line 40
-    ("rngnet", "panda-fast", "channels-last", 64, 48): (131.1, 123.2),      # line 41
-    ("rngnet", "panda-fast", "bf16", 64, 48): (774.4, 835.1),               # line 42
-    ("rngnet", "panda-fast", "torchscript", 64, 48): (101.4, 125.7),        # line 43
-    ("rngnet", "panda-fast", "torchscript-bf16", 64, 48): (1014.6, 1025.6),  # line 44
-    ("rngnet", "panda-fast", "onnx", 64, 48): (81.3, 93.8),                 # line 45
-    ("rngnet", "panda-fast", "onnx-int8", 64, 48): (60.4, 67.8),            # line 46
     ("rngnet", "panda", "torchscript", 32, 48): (104.2, 179.0),             # line 47
     ("rngnet", "panda", "onnx", 32, 48): (61.6, 112.7),                     # line 48 (its auto backend)
     ("rngnet", "panda", "onnx-int8", 32, 48): (45.5, 77.2),                 # line 49
@@ -82,8 +68,8 @@ _REFERENCE_SOURCE = ("docs/benchmarks/rngnet-speed.md (2026-12-17; panda-kd 2026
 
 #: file names of the checkpoints shipped in dyngrasp/rngnet/checkpoints/ (dyngrasp.rngnet.detector's
 #: SHIPPED_CHECKPOINTS, repeated here so that this module does not import torch; tests/test_latency.py compares them)
-_SHIPPED_FILES = {"rngnet_panda.pt": "panda", "rngnet_panda_fast.pt": "panda-fast",
-                  "rngnet_panda_fast64.pt": "panda-fast-64", "rngnet_panda_kd.pt": "panda-kd"}
+_SHIPPED_FILES = {"rngnet_panda.pt": "panda", "rngnet_panda_fast64.pt": "panda-fast-64",
+                  "rngnet_panda_kd.pt": "panda-kd"}
 _EPS = 1e-6  # fraction of a control step: a time this close to a step counts as that step (float rounding)
 
 
@@ -94,7 +80,7 @@ class MissingReferenceError(ValueError):
 # ---------------------------------------------------------------------- reference table
 def _checkpoint_name(value: Any) -> str:
     """The shipped name of a checkpoint (``panda``, ...) given as that name or as the path of a shipped file
-    (``.../rngnet/checkpoints/rngnet_panda_fast.pt``); any other path stays as given (and has no reference)."""
+    (``.../rngnet/checkpoints/rngnet_panda_kd.pt``); any other path stays as given (and has no reference)."""
     if value is None:
         return "panda"  # the detector's default
     s = str(value)

@@ -17,7 +17,7 @@ from dyngrasp.executors import ExecutorError, WorkerDied, read_stream, run_jobs
 
 EXPERT = {"obs_mode": "state", "task": {"time_limit": 3.0}}
 # the RGB-D closed loop with the fastest shipped checkpoint, on short episodes
-LOOP_OPTIONS = {"detector": "rngnet", "detector_options": {"checkpoint": "panda-fast"}}
+LOOP_OPTIONS = {"detector": "rngnet", "detector_options": {"checkpoint": "panda-kd"}}
 LOOP = {"task": {"time_limit": 2.0}}
 
 

@@ -146,7 +146,7 @@ def test_rngnet_heatmap_mode(tmp_path):
     rgb, depth, t = _image(np.random.default_rng(1))
     frame = RGBDFrame(rgb, depth, K, np.eye(4))
     det = make_detector("rngnet", {"center_mode": "heatmap", "heatmap": str(p), "num_centers": 8,
-                                   "checkpoint": "panda-fast"})
+                                   "checkpoint": "panda-kd"})
     c = det.centres(frame)
     assert det.last_heat is not None and det.last_heat.shape == (H // 8, W // 8)
     assert 1 <= len(c) <= 8
@@ -163,6 +163,6 @@ def test_the_shipped_heatmap_loads_and_guides_the_detector():
     net, ck = load_heatmap()  # "panda", shipped
     assert ck["config"]["stride"] == 8 and "optimizer" not in ck
     rgb, depth, _ = _image(np.random.default_rng(2))
-    det = RNGNetDetector("panda-fast", center_mode="heatmap", num_centers=8)
+    det = RNGNetDetector("panda-kd", center_mode="heatmap", num_centers=8)
     assert 1 <= len(det.centres(RGBDFrame(rgb, depth, K, np.eye(4)))) <= 8
     assert det.resolved()["heatmap"].endswith("heatmap_panda.pt")

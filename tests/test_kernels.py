@@ -109,7 +109,7 @@ def test_detector_gives_the_same_grasps_with_and_without_kernels(reference):
     rgb = np.zeros((360, 640, 3), np.uint8)
     rgb[d < 0.67] = (200, 40, 40)
     frame = RGBDFrame(rgb, d, K, np.eye(4))
-    det = RNGNetDetector("panda-fast", backend="eager")
+    det = RNGNetDetector("panda-kd", backend="eager")
     a = det.detect(frame)
     b = reference(det.detect, frame)
     assert len(a) == len(b) > 0

@@ -20,6 +20,7 @@ from dyngrasp.latency import (
 from dyngrasp.registry import OptionError
 
 ROOT = Path(__file__).resolve().parents[1]
+SHIPPED_NAMES = ("panda", "panda-kd", "panda-fast-64")
 
 
 def _model(sensor: float = 0.0, compute: float | str = 0.0, dt: float = 0.05, **kw) -> LatencyModel:
@@ -134,8 +135,8 @@ def test_auto_finds_the_shipped_entries():
 
 
 def test_auto_raises_a_clear_error_for_an_unknown_key():
-    with pytest.raises(MissingReferenceError, match=r"panda-fast.*onnx.*96.*rngnet_speed\.py.*compute=SECONDS"):
-        _model(compute="auto", detector=_resolved("rngnet_panda_fast.pt", "onnx", 32, num_centers=96))
+    with pytest.raises(MissingReferenceError, match=r"panda-kd.*onnx.*96.*rngnet_speed\.py.*compute=SECONDS"):
+        _model(compute="auto", detector=_resolved("rngnet_panda_kd.pt", "onnx", 32, num_centers=96))
     with pytest.raises(MissingReferenceError, match="/data/run/model.pt"):  # an own checkpoint is not a shipped one
         reference_compute_s(reference_key({**_resolved("x", "onnx", 32), "checkpoint": "/data/run/model.pt"}))
     with pytest.raises(MissingReferenceError, match="needs the detector"):
@@ -171,15 +172,15 @@ def test_bad_times_raise():
 
 
 def test_reference_table_is_the_speed_page():
-    """Every entry is a row of docs/benchmarks/rngnet-speed.md (total ms, kernels on / off), and nothing else."""
+    """Every entry is a row of the reference section of docs/benchmarks/rngnet-speed.md (total ms, kernels on /
+    off), and nothing else; the page's older sections are history."""
     text = (ROOT / "docs" / "benchmarks" / "rngnet-speed.md").read_text()
+    section = text.split("\n## Reference times", 1)[1].split("\n## ", 1)[0]
     rows: dict = {}
-    for line in text.splitlines():
+    for line in section.splitlines():
         cells = [c.strip().replace("**", "") for c in line.strip().strip("|").split("|")]
-        if len(cells) == 8 and cells[0] in ("panda", "panda-fast", "panda-kd") and cells[3] == "on / off":
+        if len(cells) == 8 and cells[0] in SHIPPED_NAMES and cells[3] == "on / off":
             ck, s, backend, total = cells[0], cells[1], cells[2], cells[7]
-        elif len(cells) == 7 and cells[0] == "64" and cells[2] == "on / off":  # the panda-fast-64 table
-            ck, s, backend, total = "panda-fast-64", cells[0], cells[1], cells[6]
         else:
             continue
         on, off = (float(x) for x in total.split(" / "))

@@ -79,10 +79,10 @@ def test_make_detector_and_resolved_config():
         make_detector("heuristic", {"checkpoint": "panda"})
     with pytest.raises(OptionError, match=r"num_centers of detector 'rngnet' must be in \[1, 4096\]"):
         make_detector("rngnet", {"num_centers": 0})
-    det = make_detector("rngnet", {"checkpoint": "panda-fast", "num_centers": 32, "backend": "eager"})
-    cfg = detector_config("rngnet", det, {"checkpoint": "panda-fast", "num_centers": 32, "backend": "eager"})
+    det = make_detector("rngnet", {"checkpoint": "panda-kd", "num_centers": 32, "backend": "eager"})
+    cfg = detector_config("rngnet", det, {"checkpoint": "panda-kd", "num_centers": 32, "backend": "eager"})
     assert cfg["options"]["num_centers"] == 32 and cfg["resolved"]["backend"] == "eager"
-    assert cfg["resolved"]["checkpoint"].endswith("rngnet_panda_fast.pt")
+    assert cfg["resolved"]["checkpoint"].endswith("rngnet_panda_kd.pt")
     assert len(cfg["resolved"]["checkpoint_sha256"]) == 64
     assert resolved_config("x", NoOptions()) == {"name": "x", "options": {}}
     assert DETECTORS.names(privileged=False) == ("random", "heuristic", "rngnet", "cgn")

@@ -19,6 +19,7 @@ from dyngrasp.rngnet.anchors import (
     shift_anchors,
 )
 from dyngrasp.rngnet.detector import (
+    RETIRED_CHECKPOINTS,
     SHIPPED_CHECKPOINTS,
     CheckpointError,
     RNGNetDetector,
@@ -258,19 +259,27 @@ def test_int8_recipe_keeps_the_heads_matrix_products_in_fp32(tmp_path):
 
 
 def test_auto_backend_is_int8_only_where_it_was_measured_accurate(tmp_path, monkeypatch):
-    """backend='auto': int8 ONNX for panda-fast at its trained S (32), fp32 ONNX at another S and for the
-    half-width checkpoint or a user's."""
+    """backend='auto': int8 ONNX for panda-kd at its trained S (32) and panda-fast-64 at its (64), fp32 ONNX at
+    another S and for the half-width checkpoint or a user's."""
     pytest.importorskip("onnxruntime")
     monkeypatch.setenv("DYNGRASP_CACHE", str(tmp_path / "cache"))
-    assert RNGNetDetector("panda-fast").backend == "onnx-int8"
-    assert RNGNetDetector("panda-fast", patch_size=64).backend == "onnx"
+    assert RNGNetDetector("panda-kd").backend == "onnx-int8"
+    assert RNGNetDetector("panda-kd", patch_size=64).backend == "onnx"
     fast64 = RNGNetDetector("panda-fast-64")
     assert fast64.patch_size == 64 and fast64.backend == "onnx-int8"
     assert RNGNetDetector("panda").backend == "onnx"
-    assert RNGNetDetector("panda-kd").backend == "onnx-int8"
     path = tmp_path / "m.pt"
     _tiny_checkpoint(path)
     assert RNGNetDetector(path).backend == "onnx"
+
+
+def test_a_retired_checkpoint_name_says_what_replaced_it():
+    assert set(RETIRED_CHECKPOINTS.values()) <= set(SHIPPED_CHECKPOINTS)
+    assert not set(RETIRED_CHECKPOINTS) & set(SHIPPED_CHECKPOINTS)
+    with pytest.raises(CheckpointError, match="'panda-fast' was retired.*use 'panda-kd'"):
+        RNGNetDetector("panda-fast")
+    with pytest.raises(CheckpointError, match="no shipped RNGNet checkpoint named 'panda-xl'"):
+        default_checkpoint("panda-xl")
 
 
 def test_width_margin_opens_each_jaw_beyond_the_predicted_width(tmp_path):

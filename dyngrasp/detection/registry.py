@@ -1,7 +1,7 @@
 """The detector registry: every grasp detector by name, with its options as a typed dataclass.
 
     from dyngrasp.detection.registry import DETECTORS, make_detector
-    det = make_detector("rngnet", {"checkpoint": "panda-fast", "num_centers": 64}, seed=0)
+    det = make_detector("rngnet", {"checkpoint": "panda-kd", "num_centers": 64}, seed=0)
 
 Each detector is imported only when it is made (rngnet and cgn load torch). ``privileged`` detectors (the
 oracle) need ground-truth object poses through ``set_scene``. ``threads`` = None leaves torch's thread count
@@ -59,8 +59,7 @@ class HeuristicOptions:
 class RNGNetOptions:
     """:class:`~dyngrasp.rngnet.detector.RNGNetDetector` (see its docstring for each option)."""
 
-    checkpoint: str | None = field(default=None, metadata={"help": "model.pt or panda | panda-fast | panda-fast-64 | "
-                                                                   "panda-kd"})
+    checkpoint: str | None = field(default=None, metadata={"help": "model.pt or panda | panda-kd | panda-fast-64"})
     num_centers: int = field(default=48, metadata={"range": (1, 4096), "help": "patches per frame"})
     patch_size: int | None = field(default=None, metadata={"range": (8, 512), "help": "S (None: the checkpoint's)"})
     center_mode: Literal["auto", "uniform", "fps", "heatmap"] = "auto"

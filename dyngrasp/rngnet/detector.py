@@ -34,7 +34,7 @@ from .patches import (
 )
 
 __all__ = ["RNGNetDetector", "default_checkpoint", "load_checkpoint", "CheckpointError", "make_forward", "BACKENDS",
-           "SHIPPED_CHECKPOINTS", "INT8_BY_DEFAULT"]
+           "SHIPPED_CHECKPOINTS", "RETIRED_CHECKPOINTS", "INT8_BY_DEFAULT"]
 
 CENTER_MODES = ("auto", "uniform", "fps", "heatmap")
 BACKENDS = ("eager", "channels-last", "bf16", "torchscript", "torchscript-bf16", "onnx", "onnx-int8")
@@ -97,35 +97,45 @@ class CheckpointError(RuntimeError):
 
 
 #: the checkpoints shipped with the package, by name (see their JSON cards beside them)
-SHIPPED_CHECKPOINTS = {"panda": "rngnet_panda.pt", "panda-fast": "rngnet_panda_fast.pt",
-                       "panda-fast-64": "rngnet_panda_fast64.pt", "panda-kd": "rngnet_panda_kd.pt"}
+SHIPPED_CHECKPOINTS = {"panda": "rngnet_panda.pt", "panda-fast-64": "rngnet_panda_fast64.pt",
+                       "panda-kd": "rngnet_panda_kd.pt"}
+#: names once shipped, and the checkpoint that replaced each (docs/benchmarks/history.md, 2026-12-18)
+RETIRED_CHECKPOINTS = {"panda-fast": "panda-kd"}
 #: shipped checkpoints whose ``backend="auto"`` is int8 ONNX at their trained patch size: the fastest backend, and
-#: within 1 AP of fp32 on every test split (BENCHMARKS.md; seen / similar / novel: panda-fast -0.22 / -0.25 / -0.12,
-#: panda-fast-64 -0.86 / -0.28 / +0.21). An earlier half-width checkpoint lost 0.4-1.4 AP in int8, and the
+#: within 1 AP of fp32 on every test split (rngnet.md; seen / similar / novel, int8 recipe 4: panda-kd -0.70 /
+#: -0.46 / -0.26, panda-fast-64 PENDING). An earlier half-width checkpoint lost 0.4-1.4 AP in int8, and the
 #: current ``panda`` was not measured in it, so it stays fp32.
-INT8_BY_DEFAULT = ("panda-fast", "panda-fast-64", "panda-kd")  # panda-kd: -0.44 / -0.51 / -0.46 (2026-12-18)
+INT8_BY_DEFAULT = ("panda-fast-64", "panda-kd")
 
 
 def default_checkpoint(name: str = "panda") -> Path:
     """A checkpoint shipped with the package (trained on the seen objects, Panda w_ref 0.06 m): ``panda`` (the
-    half-width network, the default), ``panda-fast`` (quarter width, for the closed loop's frame rate) or
-    ``panda-fast-64`` (panda-fast fine-tuned at S = 64; the others were trained at S = 32 and lose most of their
-    AP at 64) or ``panda-kd`` (panda distilled into the quarter-width network: panda-fast's speed, within 0.9 AP of
-    panda in fp32 on every test split)."""
+    half-width network, the default), ``panda-kd`` (panda distilled into the quarter-width network, for the closed
+    loop's frame rate) or ``panda-fast-64`` (a quarter-width network fine-tuned at S = 64; the others were trained
+    at S = 32 and lose most of their AP at 64). A retired name (:data:`RETIRED_CHECKPOINTS`) is refused with the
+    name of its replacement."""
+    if name in RETIRED_CHECKPOINTS:
+        raise CheckpointError(f"the shipped RNGNet checkpoint {name!r} was retired on 2026-12-18: use "
+                              f"{RETIRED_CHECKPOINTS[name]!r} (the same network and speed, 1.2-2.9 AP higher; "
+                              "docs/benchmarks/history.md)")
     if name not in SHIPPED_CHECKPOINTS:
         raise CheckpointError(f"no shipped RNGNet checkpoint named {name!r}; shipped: {', '.join(SHIPPED_CHECKPOINTS)}")
     return Path(str(resources.files("dyngrasp.rngnet") / "checkpoints" / SHIPPED_CHECKPOINTS[name]))
 
 
+def _shipped_name(path: str | Path | None) -> bool:
+    """Whether ``path`` names a shipped (or retired) checkpoint rather than a file: None or one of the names."""
+    return path is None or (isinstance(path, str) and (path in SHIPPED_CHECKPOINTS or path in RETIRED_CHECKPOINTS))
+
+
 def _checkpoint_path(path: str | Path | None) -> Path:
-    shipped = path is None or (isinstance(path, str) and path in SHIPPED_CHECKPOINTS)
-    return default_checkpoint(path or "panda") if shipped else Path(path)
+    return default_checkpoint(path or "panda") if _shipped_name(path) else Path(path)
 
 
 def load_checkpoint(path: str | Path | None = None) -> tuple[RNGNet, dict[str, Any]]:
     """Network (eval mode) and checkpoint dict of a ``model.pt`` path or a shipped name (None: ``panda``); clear
     errors for a missing file or mismatched weights."""
-    shipped = path is None or (isinstance(path, str) and path in SHIPPED_CHECKPOINTS)
+    shipped = _shipped_name(path)
     p = _checkpoint_path(path)
     if not p.exists():
         hint = " (the shipped checkpoint is missing: reinstall dyngrasp)" if shipped else ""
@@ -169,9 +179,9 @@ def load_checkpoint(path: str | Path | None = None) -> tuple[RNGNet, dict[str, A
 class RNGNetDetector:
     """RNGNet grasp detector (implements ``GraspDetector``).
 
-    checkpoint: path of a ``model.pt``, or the name of a shipped one (None: ``panda``; ``panda-fast``: the
-    quarter-width network; ``panda-fast-64``: the same at S = 64; ``panda-kd``: panda distilled into the quarter-width
-    network; see :data:`SHIPPED_CHECKPOINTS`). gripper:
+    checkpoint: path of a ``model.pt``, or the name of a shipped one (None: ``panda``; ``panda-kd``: panda distilled
+    into the quarter-width network; ``panda-fast-64``: a quarter-width network at S = 64; see
+    :data:`SHIPPED_CHECKPOINTS`). gripper:
     sets w_ref (NGS), so a scaled gripper gets a proportionally larger receptive field without retraining.
     num_centers: patches per frame. patch_size: S (None: the size the checkpoint was trained at; another size
     costs most of the AP of the shipped checkpoints). center_mode: ``auto`` (uniform inside ``mask`` when given,
