@@ -2,10 +2,11 @@
 
     .venv/bin/python benchmarks/paired_compare.py A.json B.json [--names score rl] [--common]
 
-Prints each run's success rate with its Wilson 95 % interval, the paired table (both / A only / B only /
-neither) and the exact McNemar p-value (:func:`dyngrasp.evaluation.stats.mcnemar_exact`); for clutter runs also
-the attempt success rates. The runs must share env and overrides; their seeds too, or with ``--common`` only
-the seeds both ran are compared (a run still in progress: pass its ``.jsonl`` stream).
+Prints each run's success rate with its Wilson 95 % interval, the paired table (both / A only / B only / neither)
+and the exact McNemar p-value (:func:`dyngrasp.evaluation.stats.mcnemar_exact`); for clutter runs also the attempt
+success rates, and per seed which run's attempt success rate is higher, with an exact sign test. The runs must share
+env and overrides; their seeds too, or with ``--common`` only the seeds both ran are compared (a run still in
+progress: pass its ``.jsonl`` stream).
 """
 
 from __future__ import annotations
@@ -13,7 +14,7 @@ from __future__ import annotations
 import argparse
 import json
 
-from dyngrasp.evaluation.stats import paired_outcomes, wilson_interval
+from dyngrasp.evaluation.stats import mcnemar_exact, paired_outcomes, wilson_interval
 
 
 def _load(path: str) -> dict:
@@ -63,6 +64,16 @@ def main() -> None:
     print(f"paired   {t['pairs']} seeds: both {t['both']}, {a} only {t['a_only']}, {b} only {t['b_only']}, "
           f"neither {t['neither']}; {b} - {a} = {100 * (t['b_only'] - t['a_only']) / t['pairs']:+.1f} points, "
           f"exact McNemar p = {t['p_value']:.3f}")
+    if all("attempts" in e for r in (ra, rb) for e in r["per_episode"]):
+        # clutter: each seed's attempt success rate, compared seed by seed (an exact sign test on the seeds where
+        # they differ: the McNemar binomial of those counts); a seed without attempts in either run is a tie
+        rate = [{e["seed"]: e.get("successful_attempts", 0) / max(e["attempts"], 1) for e in r["per_episode"]}
+                for r in (ra, rb)]
+        hi_a = sum(rate[0][s] > rate[1][s] for s in rate[0])
+        hi_b = sum(rate[1][s] > rate[0][s] for s in rate[0])
+        mean_d = sum(rate[1][s] - rate[0][s] for s in rate[0]) / max(len(rate[0]), 1)
+        print(f"attempts per seed: {a} higher on {hi_a}, {b} higher on {hi_b}, ties {len(rate[0]) - hi_a - hi_b}; "
+              f"mean {b} - {a} = {100 * mean_d:+.1f} points, exact sign test p = {mcnemar_exact(hi_a, hi_b):.3f}")
 
 
 if __name__ == "__main__":
