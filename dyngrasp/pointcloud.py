@@ -196,7 +196,7 @@ def _rank(keys: np.ndarray) -> np.ndarray:
 
 def _centroids(keys: np.ndarray, sums: np.ndarray) -> np.ndarray:
     """Centroids (x, y, z sums / count) of the cells (``keys`` distinct, ``sums`` (m, 4)) in key order: one value
-    sort of key * 2**b + position (as :func:`_inverse`) when they fit in 63 bits, else an arg-sort."""
+    sort of key * 2**b + position (as :func:`_rank`) when they fit in 63 bits, else an arg-sort."""
     n = len(keys)
     if n == 0:
         return np.zeros((0, 3))
