@@ -41,35 +41,35 @@ __all__ = ["LatencyOptions", "LatencyModel", "Released", "MissingReferenceError"
 ReferenceKey = tuple[str, str, str, int, int]  # (detector, checkpoint, backend, patch size S, centres)
 
 #: Reference compute time (ms per frame: kernels on, kernels off) of a detector configuration, keyed by
-#: :func:`reference_key`. Only numbers printed in docs/benchmarks/rngnet-speed.md (runs of 2026-12-17, panda-kd's of
-#: 2026-12-18: 2 cores of an AMD EPYC with AVX2, 2 threads, a 640x360 frame, median of 16 frames; the "total" column,
-#: "on / off" = dyngrasp.kernels compiled / NumPy). The page says the machine varies by up to 20 % between runs (a
-#: rerun gave panda-fast S=32 26.1 ms onnx-int8 and 31.1 ms onnx, line 78). Add a row only from a measurement on that
-#: machine.
+#: :func:`reference_key`. Only numbers printed in the "Reference times" section of docs/benchmarks/rngnet-speed.md
+#: (one run of 2026-12-18, 17:40 UTC: 2 cores of an AMD EPYC with AVX2, 2 threads, a 640x360 frame, 48 centres, median
+#: of 16 frames; the "total" column, "on / off" = dyngrasp.kernels compiled / NumPy). The page says how much the
+#: machine varies between runs (up to 20 %). Add a row only from a measurement on that machine.
 REFERENCE_COMPUTE_MS: dict[ReferenceKey, tuple[float, float]] = {
-    # table "Compiled CPU stages (2026-12-17)", 48 centres
-    ("rngnet", "panda", "torchscript", 32, 48): (104.2, 179.0),             # line 47
-    ("rngnet", "panda", "onnx", 32, 48): (61.6, 112.7),                     # line 48 (its auto backend)
-    ("rngnet", "panda", "onnx-int8", 32, 48): (45.5, 77.2),                 # line 49
-    ("rngnet", "panda", "torchscript", 64, 48): (289.5, 303.7),             # line 50
-    ("rngnet", "panda", "onnx", 64, 48): (215.9, 234.5),                    # line 51
-    ("rngnet", "panda", "onnx-int8", 64, 48): (131.2, 142.4),               # line 52
-    # table "S = 64: panda-fast-64 (2026-12-17)", 48 centres
-    ("rngnet", "panda-fast-64", "torchscript", 64, 48): (79.5, 150.7),      # line 74
-    ("rngnet", "panda-fast-64", "onnx", 64, 48): (68.5, 110.2),             # line 75
-    ("rngnet", "panda-fast-64", "onnx-int8", 64, 48): (54.1, 93.2),         # line 76 (its auto backend)
-    # table "panda-kd, the distilled quarter-width network (2026-12-18)", 48 centres: the same machine type, a run
-    # of 2026-12-18 in which panda-fast S=32 onnx-int8 took 26.8 ms (25.3 ms on 2026-12-17)
-    ("rngnet", "panda-kd", "onnx", 32, 48): (29.8, 64.1),
-    ("rngnet", "panda-kd", "onnx-int8", 32, 48): (26.2, 54.4),              # its auto backend
+    ("rngnet", "panda", "torchscript", 32, 48): (74.0, 159.0),
+    ("rngnet", "panda", "onnx", 32, 48): (50.9, 104.6),  # its auto backend
+    ("rngnet", "panda", "onnx-int8", 32, 48): (35.1, 73.2),
+    ("rngnet", "panda", "torchscript", 64, 48): (202.3, 230.1),
+    ("rngnet", "panda", "onnx", 64, 48): (164.1, 194.0),
+    ("rngnet", "panda", "onnx-int8", 64, 48): (109.3, 140.6),
+    ("rngnet", "panda-kd", "torchscript", 32, 48): (27.2, 77.6),
+    ("rngnet", "panda-kd", "onnx", 32, 48): (25.5, 64.2),
+    ("rngnet", "panda-kd", "onnx-int8", 32, 48): (21.8, 55.1),  # its auto backend: the default detector
+    ("rngnet", "panda-kd", "torchscript", 64, 48): (60.2, 89.7),
+    ("rngnet", "panda-kd", "onnx", 64, 48): (61.3, 89.6),
+    ("rngnet", "panda-kd", "onnx-int8", 64, 48): (49.4, 76.5),
+    ("rngnet", "panda-fast-64", "torchscript", 64, 48): (81.1, 173.1),
+    ("rngnet", "panda-fast-64", "onnx", 64, 48): (62.0, 125.3),
+    ("rngnet", "panda-fast-64", "onnx-int8", 64, 48): (50.6, 92.4),  # its auto backend
 }
-_REFERENCE_SOURCE = ("docs/benchmarks/rngnet-speed.md (2026-12-17; panda-kd 2026-12-18; 2 cores AMD EPYC AVX2, "
-                     "2 threads, 48 centres)")
+_REFERENCE_SOURCE = ("docs/benchmarks/rngnet-speed.md, Reference times (2026-12-18; 2 cores AMD EPYC AVX2, 2 threads, "
+                     "48 centres)")
 
 #: file names of the checkpoints shipped in dyngrasp/rngnet/checkpoints/ (dyngrasp.rngnet.detector's
 #: SHIPPED_CHECKPOINTS, repeated here so that this module does not import torch; tests/test_latency.py compares them)
 _SHIPPED_FILES = {"rngnet_panda.pt": "panda", "rngnet_panda_fast64.pt": "panda-fast-64",
                   "rngnet_panda_kd.pt": "panda-kd"}
+_DEFAULT_CHECKPOINT = "panda-kd"  # the detector's DEFAULT_CHECKPOINT (tests/test_latency.py compares them)
 _EPS = 1e-6  # fraction of a control step: a time this close to a step counts as that step (float rounding)
 
 
@@ -82,7 +82,7 @@ def _checkpoint_name(value: Any) -> str:
     """The shipped name of a checkpoint (``panda``, ...) given as that name or as the path of a shipped file
     (``.../rngnet/checkpoints/rngnet_panda_kd.pt``); any other path stays as given (and has no reference)."""
     if value is None:
-        return "panda"  # the detector's default
+        return _DEFAULT_CHECKPOINT
     s = str(value)
     if s in _SHIPPED_FILES.values():
         return s

@@ -116,9 +116,9 @@ def test_measured_uses_the_wall_clock_and_is_not_deterministic():
 
 
 def test_auto_finds_the_shipped_entries():
-    cases = [("rngnet_panda_fast.pt", "onnx-int8", 32, ("rngnet", "panda-fast", "onnx-int8", 32, 48), 0.0253),
-             ("rngnet_panda_fast64.pt", "onnx-int8", 64, ("rngnet", "panda-fast-64", "onnx-int8", 64, 48), 0.0541),
-             ("rngnet_panda.pt", "onnx", 32, ("rngnet", "panda", "onnx", 32, 48), 0.0616)]
+    cases = [("rngnet_panda_kd.pt", "onnx-int8", 32, ("rngnet", "panda-kd", "onnx-int8", 32, 48), 0.0218),
+             ("rngnet_panda_fast64.pt", "onnx-int8", 64, ("rngnet", "panda-fast-64", "onnx-int8", 64, 48), 0.0506),
+             ("rngnet_panda.pt", "onnx", 32, ("rngnet", "panda", "onnx", 32, 48), 0.0509)]
     for file, backend, size, key, seconds in cases:
         d = _resolved(file, backend, size)
         assert reference_key(d) == key
@@ -128,10 +128,12 @@ def test_auto_finds_the_shipped_entries():
         r = m.resolved()
         assert r["mode"] == "auto" and r["deterministic"] is True and r["compute_s"] == pytest.approx(seconds)
         assert r["reference_key"] == list(key) and r["kernels"] == "on" and "rngnet-speed.md" in r["reference"]
-    assert reference_compute_s(("rngnet", "panda-fast", "onnx-int8", 32, 48), kernels=False) == pytest.approx(0.0482)
-    made = LATENCIES.make("sim-time", {"sensor_s": 0.03}, dt=0.01, detector=_resolved("rngnet_panda_fast.pt",
+    assert reference_compute_s(("rngnet", "panda-kd", "onnx-int8", 32, 48), kernels=False) == pytest.approx(0.0551)
+    made = LATENCIES.make("sim-time", {"sensor_s": 0.03}, dt=0.01, detector=_resolved("rngnet_panda_kd.pt",
                                                                                       "onnx-int8", 32), kernels=True)
-    assert made.submit(0.0, 0.0) and made.complete(None).release == pytest.approx(0.06)  # 0.03 + 0.0253
+    assert made.submit(0.0, 0.0) and made.complete(None).release == pytest.approx(0.06)  # 0.03 + 0.0218: step 6
+    # a detector without a named checkpoint is the default one
+    assert reference_key({**_resolved("x", "onnx-int8", 32), "checkpoint": None})[1] == "panda-kd"
 
 
 def test_auto_raises_a_clear_error_for_an_unknown_key():
@@ -189,11 +191,16 @@ def test_reference_table_is_the_speed_page():
 
 
 def test_shipped_checkpoint_files_match_the_detector():
-    """latency.py repeats the detector's SHIPPED_CHECKPOINTS (read from its source: importing it loads torch)."""
+    """latency.py repeats the detector's SHIPPED_CHECKPOINTS and DEFAULT_CHECKPOINT (read from its source: importing
+    it loads torch)."""
     import dyngrasp.latency as lat
 
     src = (ROOT / "dyngrasp" / "rngnet" / "detector.py").read_text()
-    node = next(n for n in ast.walk(ast.parse(src)) if isinstance(n, ast.Assign)
-                and any(getattr(t, "id", None) == "SHIPPED_CHECKPOINTS" for t in n.targets))
-    shipped = ast.literal_eval(node.value)
-    assert {v: k for k, v in shipped.items()} == lat._SHIPPED_FILES
+
+    def value(name: str):
+        node = next(n for n in ast.walk(ast.parse(src)) if isinstance(n, ast.Assign)
+                    and any(getattr(t, "id", None) == name for t in n.targets))
+        return ast.literal_eval(node.value)
+
+    assert {v: k for k, v in value("SHIPPED_CHECKPOINTS").items()} == lat._SHIPPED_FILES
+    assert value("DEFAULT_CHECKPOINT") == lat._DEFAULT_CHECKPOINT

@@ -173,7 +173,9 @@ def test_shipped_checkpoints_load_by_name():
     for name in SHIPPED_CHECKPOINTS:
         net, ck = load_checkpoint(name)
         assert ck["format"] and net.cfg.width in (16, 32)
-    assert load_checkpoint(None)[1]["model_config"] == load_checkpoint("panda")[1]["model_config"]
+    assert default_checkpoint() == default_checkpoint("panda-kd")  # the default since 2026-12-18
+    default, kd = load_checkpoint(None)[1]["model"], load_checkpoint("panda-kd")[1]["model"]
+    assert default.keys() == kd.keys() and all(torch.equal(default[k], kd[k]) for k in kd)
 
 
 def test_detector_bad_input_and_empty_frame(tmp_path):

@@ -102,7 +102,7 @@ def add_parsers(sub: Any, positive_int: Any) -> None:
     x.add_argument("--gripper-width", type=float, default=MAX_OPENING,
                    help="max opening (m); sets w_ref = 0.75 x width")
     x.add_argument("--checkpoint", default=None,
-                   help="model.pt or a shipped name: panda (default), panda-kd, panda-fast-64")
+                   help="model.pt or a shipped name: panda-kd (default), panda, panda-fast-64")
     x.add_argument("--num-centers", type=positive_int, default=48)
     x.add_argument("--top", type=positive_int, default=10, help="grasps drawn on the overlay")
     x.add_argument("--out", required=True, help="grasps JSON path; the overlay goes beside it as .png")

@@ -55,7 +55,7 @@ def add_parser(sub: Any, _positive_int: Any) -> None:
                     help="detector option with a YAML value, repeatable (the options of dyngrasp.detection.registry, "
                          "e.g. --detector-arg denoise=off); the flags below are short forms of rngnet's")
     ap.add_argument("--checkpoint", default=None,
-                    help="rngnet: model.pt or a shipped name, panda (default), panda-kd or panda-fast-64")
+                    help="rngnet: model.pt or a shipped name, panda-kd (default), panda or panda-fast-64")
     ap.add_argument("--patch-size", type=_positive_int, default=None, help="rngnet: S (default: the checkpoint's)")
     ap.add_argument("--num-centers", type=_positive_int, default=None, help="rngnet: patches per frame (default 48)")
     ap.add_argument("--top-k", type=_positive_int, default=None, help="rngnet: anchor cells per patch (default 10)")

@@ -34,7 +34,7 @@ from .patches import (
 )
 
 __all__ = ["RNGNetDetector", "default_checkpoint", "load_checkpoint", "CheckpointError", "make_forward", "BACKENDS",
-           "SHIPPED_CHECKPOINTS", "RETIRED_CHECKPOINTS", "INT8_BY_DEFAULT"]
+           "SHIPPED_CHECKPOINTS", "RETIRED_CHECKPOINTS", "DEFAULT_CHECKPOINT", "INT8_BY_DEFAULT"]
 
 CENTER_MODES = ("auto", "uniform", "fps", "heatmap")
 BACKENDS = ("eager", "channels-last", "bf16", "torchscript", "torchscript-bf16", "onnx", "onnx-int8")
@@ -99,21 +99,25 @@ class CheckpointError(RuntimeError):
 #: the checkpoints shipped with the package, by name (see their JSON cards beside them)
 SHIPPED_CHECKPOINTS = {"panda": "rngnet_panda.pt", "panda-fast-64": "rngnet_panda_fast64.pt",
                        "panda-kd": "rngnet_panda_kd.pt"}
+#: the checkpoint a detector loads when none is named: within 1 AP of ``panda`` on every test split in its auto
+#: backend (int8) and 21.8 ms a frame against panda's 50.9 (rngnet.md, rngnet-speed.md, 2026-12-18)
+DEFAULT_CHECKPOINT = "panda-kd"
 #: names once shipped, and the checkpoint that replaced each (docs/benchmarks/history.md, 2026-12-18)
 RETIRED_CHECKPOINTS = {"panda-fast": "panda-kd"}
 #: shipped checkpoints whose ``backend="auto"`` is int8 ONNX at their trained patch size: the fastest backend, and
-#: within 1 AP of fp32 on every test split (rngnet.md; seen / similar / novel, int8 recipe 4: panda-kd -0.70 /
-#: -0.46 / -0.26, panda-fast-64 PENDING). An earlier half-width checkpoint lost 0.4-1.4 AP in int8, and the
-#: current ``panda`` was not measured in it, so it stays fp32.
+#: measured accurate (rngnet.md, int8 recipe 4, seen / similar / novel: panda-kd +0.62 / +0.18 / -0.12 AP against its
+#: fp32; panda-fast-64 79.50 / 80.45 / 80.60, against 79.97 / 80.26 / 81.13 in recipe 3, which was -0.86 / -0.28 /
+#: +0.21 against its fp32 on the scenes before the shape families). An earlier half-width checkpoint lost 0.4-1.4 AP
+#: in int8, and the current ``panda`` was not measured in it, so it stays fp32.
 INT8_BY_DEFAULT = ("panda-fast-64", "panda-kd")
 
 
-def default_checkpoint(name: str = "panda") -> Path:
-    """A checkpoint shipped with the package (trained on the seen objects, Panda w_ref 0.06 m): ``panda`` (the
-    half-width network, the default), ``panda-kd`` (panda distilled into the quarter-width network, for the closed
-    loop's frame rate) or ``panda-fast-64`` (a quarter-width network fine-tuned at S = 64; the others were trained
-    at S = 32 and lose most of their AP at 64). A retired name (:data:`RETIRED_CHECKPOINTS`) is refused with the
-    name of its replacement."""
+def default_checkpoint(name: str = DEFAULT_CHECKPOINT) -> Path:
+    """A checkpoint shipped with the package (trained on the seen objects, Panda w_ref 0.06 m): ``panda-kd`` (the
+    default, :data:`DEFAULT_CHECKPOINT`: ``panda`` distilled into the quarter-width network), ``panda`` (the
+    half-width network, the teacher: the most accurate and about 2.3x slower) or ``panda-fast-64`` (a quarter-width
+    network fine-tuned at S = 64; the others were trained at S = 32 and lose most of their AP at 64). A retired name
+    (:data:`RETIRED_CHECKPOINTS`) is refused with the name of its replacement."""
     if name in RETIRED_CHECKPOINTS:
         raise CheckpointError(f"the shipped RNGNet checkpoint {name!r} was retired on 2026-12-18: use "
                               f"{RETIRED_CHECKPOINTS[name]!r} (the same network and speed, 1.2-2.9 AP higher; "
@@ -129,11 +133,11 @@ def _shipped_name(path: str | Path | None) -> bool:
 
 
 def _checkpoint_path(path: str | Path | None) -> Path:
-    return default_checkpoint(path or "panda") if _shipped_name(path) else Path(path)
+    return default_checkpoint(path or DEFAULT_CHECKPOINT) if _shipped_name(path) else Path(path)
 
 
 def load_checkpoint(path: str | Path | None = None) -> tuple[RNGNet, dict[str, Any]]:
-    """Network (eval mode) and checkpoint dict of a ``model.pt`` path or a shipped name (None: ``panda``); clear
+    """Network (eval mode) and checkpoint dict of a ``model.pt`` path or a shipped name (None: the default); clear
     errors for a missing file or mismatched weights."""
     shipped = _shipped_name(path)
     p = _checkpoint_path(path)
@@ -179,9 +183,9 @@ def load_checkpoint(path: str | Path | None = None) -> tuple[RNGNet, dict[str, A
 class RNGNetDetector:
     """RNGNet grasp detector (implements ``GraspDetector``).
 
-    checkpoint: path of a ``model.pt``, or the name of a shipped one (None: ``panda``; ``panda-kd``: panda distilled
-    into the quarter-width network; ``panda-fast-64``: a quarter-width network at S = 64; see
-    :data:`SHIPPED_CHECKPOINTS`). gripper:
+    checkpoint: path of a ``model.pt``, or the name of a shipped one (None: :data:`DEFAULT_CHECKPOINT`, ``panda-kd``,
+    panda distilled into the quarter-width network; ``panda``: the half-width teacher; ``panda-fast-64``: a
+    quarter-width network at S = 64; see :data:`SHIPPED_CHECKPOINTS`). gripper:
     sets w_ref (NGS), so a scaled gripper gets a proportionally larger receptive field without retraining.
     num_centers: patches per frame. patch_size: S (None: the size the checkpoint was trained at; another size
     costs most of the AP of the shipped checkpoints). center_mode: ``auto`` (uniform inside ``mask`` when given,
