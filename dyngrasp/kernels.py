@@ -31,7 +31,8 @@ CELL = 0.5  # box_free_kernel's grid cell side over the largest bounding-ball ra
 CULL_SLACK = 1e-4  # m: box_free_kernel skips a cell only when it is this far outside the box's slabs
 ENABLED = importlib.util.find_spec("numba") is not None and os.environ.get("DYNGRASP_KERNELS", "1") != "0"
 
-__all__ = ["ENABLED", "LoopSet", "cache_lock", "file_lock", "fps_indices", "box_free_kernel", "nms_kernel"]
+__all__ = ["ENABLED", "LoopSet", "cache_lock", "file_lock", "fps_indices", "box_free_kernel", "nms_kernel",
+           "gather_kernel", "second_differences"]
 
 _THREAD_LOCK = threading.RLock()
 LOCK_NAME = "dyngrasp-numba.lock"
