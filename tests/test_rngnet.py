@@ -266,6 +266,7 @@ def test_auto_backend_is_int8_only_where_it_was_measured_accurate(tmp_path, monk
     pytest.importorskip("onnxruntime")
     monkeypatch.setenv("DYNGRASP_CACHE", str(tmp_path / "cache"))
     assert RNGNetDetector("panda-kd").backend == "onnx-int8"
+    assert RNGNetDetector().backend == "onnx-int8"  # the default checkpoint, unnamed
     assert RNGNetDetector("panda-kd", patch_size=64).backend == "onnx"
     fast64 = RNGNetDetector("panda-fast-64")
     assert fast64.patch_size == 64 and fast64.backend == "onnx-int8"

@@ -267,7 +267,8 @@ class RNGNetDetector:
 
             backend = "channels-last"
             if importlib.util.find_spec("onnxruntime") is not None:
-                int8 = checkpoint in INT8_BY_DEFAULT and self.patch_size == trained
+                name = DEFAULT_CHECKPOINT if checkpoint is None else checkpoint
+                int8 = name in INT8_BY_DEFAULT and self.patch_size == trained
                 backend = "onnx-int8" if int8 else "onnx"
         self.max_grasps, self.backend = max_grasps, backend
         self.checkpoint_info = {k: ck.get(k) for k in ("step", "elapsed_s")}
