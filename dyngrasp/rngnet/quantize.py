@@ -6,14 +6,14 @@ The patches come from the calibration frames shipped beside the checkpoint
 (``checkpoints/calibration_frames.npz``: training-distribution RGB-D images of seen objects, never
 test scenes), cut by the detector's own pipeline (centres, depth-adaptive patches, NGS).
 
-Every operator ONNX Runtime can quantize is quantized (convolutions, the gates' products and the residual
-sums) except the heads' matrix products (:data:`INT8_KEEP_FP32`), which stay fp32: with them in int8 too (the
-recipe before 2026-12-18, version 3) ``panda-kd`` lost 0.42 AP on the 40 validation images against fp32, and with
-them in fp32 it gained 0.31, with a faster network (``benchmarks/rngnet_int8.py``, rngnet.md). On the test splits
-its int8 model is 0.26-0.70 AP below fp32 (rngnet.md). The loss depends on the checkpoint: on the 2026-12-15
-checkpoint the all-operator recipe lost 1.3-1.7 AP (calibrated then on 256 centres per frame), and quantizing
-only the convolutions (:data:`INT8_PARTS`, ``all_ops=False``) lost 0.1-0.5 at less speed. So measure a checkpoint
-of your own before you use this backend with it.
+Every operator ONNX Runtime can quantize is quantized (convolutions, the gates' products and the residual sums)
+except the heads' matrix products (:data:`INT8_KEEP_FP32`), which stay fp32: with them in int8 too (the recipe
+before 2026-12-18, version 3) the first ``panda-kd`` lost 0.42 AP on the 40 validation images against fp32, and with
+them in fp32 it gained 0.40, with a faster network (``benchmarks/rngnet_int8.py``, rngnet.md). On the test splits
+the shipped ``panda-kd`` in int8 is +0.62 / +0.18 / -0.12 AP against its fp32 (seen / similar / novel). The loss
+depends on the checkpoint: on the 2026-12-15 checkpoint the all-operator recipe lost 1.3-1.7 AP (calibrated then on
+256 centres per frame), and quantizing only the convolutions (:data:`INT8_PARTS`, ``all_ops=False``) lost 0.1-0.5 at
+less speed. So measure a checkpoint of your own before you use this backend with it.
 
 The quantized model is cached as ``<cache root>/rngnet_int8/<key>.onnx``, keyed by the checkpoint's
 weights, the patch size, the calibration frames and this module's settings, so it is built once (a few
