@@ -116,7 +116,8 @@ def default_checkpoint(name: str = DEFAULT_CHECKPOINT) -> Path:
     """A checkpoint shipped with the package (trained on the seen objects, Panda w_ref 0.06 m): ``panda-kd`` (the
     default, :data:`DEFAULT_CHECKPOINT`: ``panda`` distilled into the quarter-width network), ``panda`` (the
     half-width network, the teacher: the most accurate and about 2.3x slower) or ``panda-fast-64`` (a quarter-width
-    network fine-tuned at S = 64; the others were trained at S = 32 and lose most of their AP at 64). A retired name
+    network fine-tuned at S = 64; the others were trained at S = 32, and those measured at 64 lost most of their AP
+    there). A retired name
     (:data:`RETIRED_CHECKPOINTS`) is refused with the name of its replacement."""
     if name in RETIRED_CHECKPOINTS:
         raise CheckpointError(f"the shipped RNGNet checkpoint {name!r} was retired on 2026-12-18: use "
