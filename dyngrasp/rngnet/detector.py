@@ -115,10 +115,10 @@ INT8_BY_DEFAULT = ("panda-fast-64", "panda-kd")
 def default_checkpoint(name: str = DEFAULT_CHECKPOINT) -> Path:
     """A checkpoint shipped with the package (trained on the seen objects, Panda w_ref 0.06 m): ``panda-kd`` (the
     default, :data:`DEFAULT_CHECKPOINT`: ``panda`` distilled into the quarter-width network), ``panda`` (the
-    half-width network, the teacher: the most accurate and about 2.3x slower) or ``panda-fast-64`` (a quarter-width
-    network fine-tuned at S = 64; the others were trained at S = 32, and those measured at 64 lost most of their AP
-    there). A retired name
-    (:data:`RETIRED_CHECKPOINTS`) is refused with the name of its replacement."""
+    half-width teacher: 0.10 and 0.70 AP higher on similar and novel, 0.24 lower on seen, about 2.3x slower) or
+    ``panda-fast-64`` (a quarter-width network fine-tuned at S = 64; the others were trained at S = 32, and those
+    measured at 64 lost most of their AP there). A retired name (:data:`RETIRED_CHECKPOINTS`) is refused with the
+    name of its replacement."""
     if name in RETIRED_CHECKPOINTS:
         raise CheckpointError(f"the shipped RNGNet checkpoint {name!r} was retired on 2026-12-18: use "
                               f"{RETIRED_CHECKPOINTS[name]!r} (the same network and speed, 1.2-2.9 AP higher; "
