@@ -87,6 +87,11 @@ from .servo import (
 
 __all__ = ["ClosedLoopPolicy", "HOME"]
 
+#: the RNGNet checkpoint of the loop when ``detector_options`` names none: ``panda``, not the detector's default
+#: ``panda-kd``. panda-kd is within 1 AP of panda on the test splits at 0.43x its time, but in the loop on the conveyor
+#: at 5 cm/s (seeds 0-49) it caught 28/50 against panda's 41/50 (McNemar p = 0.004; closed-loop.md, 2026-12-18)
+LOOP_RNGNET_CHECKPOINT = "panda"
+
 HOME = np.array([0.42, 0.0, 0.42])  # m: where the arm waits while it looks (out of the camera's view of the scene)
 HOLD_TIME = 1.6  # s held up (success needs 1.0 s held 0.10 m up)
 STEADY_WINDOW = 0.4  # s over which the target's velocity must be steady before the descent
@@ -169,6 +174,8 @@ class ClosedLoopPolicy:
         if o.detector not in DETECTORS or DETECTORS.entry(o.detector).meta.get("privileged"):
             raise OptionError(f"unknown detector {o.detector!r} for closed_loop; valid detectors: {valid}")
         det_opts = dict(o.detector_options or {})
+        if o.detector == "rngnet":
+            det_opts.setdefault("checkpoint", LOOP_RNGNET_CHECKPOINT)
         if o.num_centers is not None:
             det_opts.setdefault("num_centers", int(o.num_centers))
         self.detector_options = DETECTORS.options(o.detector, det_opts)

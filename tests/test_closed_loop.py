@@ -152,6 +152,21 @@ def test_loops_resolve_their_stages(clutter):
         make_policy("closed_loop", clutter, options={"detector": "heuristic"})
 
 
+def test_the_loop_keeps_panda_unless_told_otherwise(clutter):
+    """The loop's RNGNet is panda (LOOP_RNGNET_CHECKPOINT), not the detector's default panda-kd, which did worse in the
+    loop; a checkpoint in detector_options wins; latency auto charges the checkpoint's reference time."""
+    from dyngrasp.latency import REFERENCE_COMPUTE_MS
+
+    pol = make_policy("closed_loop", clutter, options={"detector": "rngnet"})
+    res = pol.resolved()["detector"]
+    assert res["options"]["checkpoint"] == "panda" and res["resolved"]["checkpoint"].endswith("rngnet_panda.pt")
+    ms = REFERENCE_COMPUTE_MS[("rngnet", "panda", "onnx", 32, 48)][0]
+    assert pol.resolved()["latency"]["compute_s"] == pytest.approx(ms / 1000)
+    kd = make_policy("closed_loop", clutter, options={"detector": "rngnet",
+                                                      "detector_options": {"checkpoint": "panda-kd"}})
+    assert kd.resolved()["detector"]["resolved"]["backend"] == "onnx-int8"
+
+
 def test_oracle_tier_grasps_a_belt_object():
     env = gym.make("ConveyorGrasp-v0", obs_mode="state")
     pol = make_policy("closed_loop", env, options={"detector": "oracle"})
