@@ -41,7 +41,9 @@ class ClosedLoopOptions:
 
     detector: the perception tier: ``oracle`` / ``noisy_oracle`` (privileged: ground truth from ``info``) or a
     non-privileged name of :data:`dyngrasp.detection.registry.DETECTORS` (``rngnet``, ``heuristic``, ``cgn``,
-    ``random``); detector_options: its options; num_centers: rngnet's patches per frame. loop: ``staged``
+    ``random``); detector_options: its options (rngnet's ``checkpoint`` defaults to the loop's ``panda``,
+    :data:`policies.closed_loop.LOOP_RNGNET_CHECKPOINT`, not the detector's ``panda-kd``); num_centers: rngnet's
+    patches per frame. loop: ``staged``
     (tracker, selector, controller, pre-grasp and descent) or ``algorithm1`` (the seed paper's loop). tracker /
     selector / controller: registry names (None: the loop's default: kalman / best / ruckig for staged, none /
     greedy / p for algorithm1), with their options dicts. latency: ``auto``, ``measured`` or seconds of compute
