@@ -32,6 +32,14 @@ target's velocity, and commands that trajectory's velocity over the next step:
   ``dt/2`` times the velocity change (4 mm after reaching a 0.15 m/s target), an offset below the re-sync
   threshold that stays; use it with ``resync_distance=0``. Both are samples (box-filtered ones for "mean") of
   one jerk-limited curve, so their finite differences respect the limits.
+* **Feedback.** A real arm does not realise the command exactly: the env's damped least-squares IK and
+  velocity motors realised 0.89 of the commanded EE velocity (mean over one handover descent, seed 100), so the
+  EE falls behind the plan by a few millimetres, under the re-sync threshold, and stays there (5-6 mm lateral
+  error through a descent). The command therefore adds ``feedback_gain`` x (planned - measured position), a
+  proportional correction of at most ``feedback_gain * resync_distance`` (25 mm/s at the defaults); beyond the
+  threshold the plan re-syncs instead. The correction is not jerk-limited (the plan is); with an EE that follows
+  the command exactly it is zero. The command stays clipped to the velocity limit. Only with
+  ``velocity_sample="mean"``: under ``"end"`` the EE leads the plan by design (above).
 * **Workspace.** Open-source ruckig ignores position limits, so the target is clipped into the workspace box
   (its velocity zeroed on the clipped axes: the derivative of the clip). A target heading for a face is
   followed until the hand could no longer stop before that face (ruckig's braking point one step ahead), or
@@ -294,6 +302,9 @@ class ControllerOptions:
     resync_distance: float = _f(0.005, 0.0, 1.0, "m: re-sync the tracked position to the measured EE when they "
                                 "differ by more (0: every step) (ruckig only)")
     resync_angle: float = _f(0.05, 0.0, math.pi, "rad: the same for the yaw (ruckig only)")
+    feedback_gain: float = _f(5.0, 0.0, 20.0, "1/s: the command adds this times the planned minus the measured EE "
+                              "position while they differ by at most resync_distance (0: off; ruckig with "
+                              "velocity_sample mean only)")
     velocity_sample: Literal["mean", "end"] = field(default="mean", metadata={
         "help": "command the plan's mean velocity over the next step (mean) or its velocity at the step's end "
                 "(end) (ruckig only)"})
@@ -533,17 +544,22 @@ class RuckigInterceptController:
             raise TypeError(f"target must be a Target, got {type(target).__name__}")
         o, lim = self.options, self.limits
         yaw_m = yaw_of(R_m)
+        lag = np.zeros(3)
         resynced = False
         if self._p is None:
             self._p, self._yaw = p_m, yaw_m
         else:
             if np.linalg.norm(p_m - self._p) > o.resync_distance:
                 self._p, resynced = p_m, True
+            else:
+                lag = self._p - p_m
             dy = wrap_angle(yaw_m - self._yaw)
             if self._yaw_plan is not None and abs(dy) > o.resync_angle:
                 self._yaw += dy  # the measured yaw, on the tracked yaw's branch
                 resynced = True
         linear, st = self._translation(target)
+        if o.feedback_gain > 0.0 and o.velocity_sample == "mean" and lag.any():
+            linear = np.clip(linear + o.feedback_gain * lag, -lim.axis_velocity, lim.axis_velocity)
 
         # rotation: yaw DoF (ruckig) + the swing / whole error through the rate-limited P controller
         messages = [st.message] if st.message else []

@@ -119,6 +119,8 @@ class ClosedLoopPolicy:
             raise ValueError(f"the closed_loop policy drives robot.control_mode='ee_twist', got {desc.control_mode!r}")
         self.tier = o.detector
         self.privileged = o.detector in PRIVILEGED_TIERS
+        # m: the descent stops detecting this close to the grasp (a camera would see the hand; ground truth not)
+        self.lock_dist = o.lock_dist if o.lock_dist is not None else (0.0 if self.privileged else PREGRASP_HEIGHT)
         if not self.privileged and desc.obs_mode != "rgbd":
             raise ValueError(f"detector {o.detector!r} sees through the camera: make the env with obs_mode='rgbd' "
                              f"(got obs_mode={desc.obs_mode!r}), or use detector=oracle")
@@ -215,7 +217,7 @@ class ClosedLoopPolicy:
             "tracker": resolved_config(self.tracker_name, self.tracker_options, self.tracker),
             "selector": resolved_config(self.selector_name, self.selector_options, self.selector),
             "controller": resolved_config(self.controller_name, self.controller_options, self.controller),
-            "latency": self.latency.resolved(), "max_linear_speed": self.vmax}
+            "latency": self.latency.resolved(), "max_linear_speed": self.vmax, "lock_dist": self.lock_dist}
         if self.detector is not None:
             out["detector"] = detector_config(self.tier, self.detector, self.detector_options)
             out["mask"] = self.mask_mode
@@ -340,7 +342,7 @@ class ClosedLoopPolicy:
 
     def _perceive(self, obs: dict, info: dict | None, robot: RobotState) -> None:
         # locked near the grasp: the fingers are about to reach it, the detections would see the hand
-        locked = self.phase == "descend" and self.togo < self.options.lock_dist
+        locked = self.phase == "descend" and self.togo < self.lock_dist
         if not locked and (self.steps - 1) % self.options.detect_every == 0:
             if self.privileged:
                 if info is None or "objects" not in info:

@@ -81,8 +81,10 @@ class ClosedLoopOptions:
     workspace_margin: float = _f(0.03, 0.0, 0.2, "m")
     max_height: float = _f(0.3, 0.05, 0.6, "m")
     track_radius: float = _f(0.08, 0.03, 0.3, "m: the mask around the target while it is tracked (rgbd tiers)")
-    lock_dist: float = _f(PREGRASP_HEIGHT, 0.0, PREGRASP_HEIGHT, "m: no more detections this close to the grasp "
-                          "(the default: none during the descent, which follows the prediction)")
+    lock_dist: float | None = _f(None, 0.0, PREGRASP_HEIGHT, "m: no more detections this close to the grasp "
+                                 "(None: the tier's default: rgbd tiers none during the descent, which follows "
+                                 "the prediction, since their frames would see the hand; the oracle tiers 0, "
+                                 "their ground truth does not)")
     extra_depth: float = _f(0.01, 0.0, 0.04, "m: rgbd tiers' grasps go this much deeper along the approach")
     empty_width: float = _f(0.004, 0.0, 0.02, "m: a closed hand narrower than this holds nothing")
     min_dis: float = _f(0.05, 0.005, 0.5, "m: algorithm1's distance at which it stops tracking and grasps")

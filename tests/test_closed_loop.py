@@ -9,6 +9,7 @@ import envs  # noqa: F401 - registers the envs
 from dyngrasp.app.cli import main
 from dyngrasp.panda import RobotState, link_frames
 from policies import POLICIES, make_policy
+from policies.servo import PREGRASP_HEIGHT
 
 
 class NoPeeking(dict):
@@ -165,6 +166,20 @@ def test_the_loop_keeps_panda_unless_told_otherwise(clutter):
     kd = make_policy("closed_loop", clutter, options={"detector": "rngnet",
                                                       "detector_options": {"checkpoint": "panda-kd"}})
     assert kd.resolved()["detector"]["resolved"]["backend"] == "onnx-int8"
+
+
+def test_the_descent_stops_detecting_only_where_a_camera_would_see_the_hand(clutter):
+    """lock_dist's default: a camera tier follows the prediction through the whole descent, the oracle tiers
+    (ground truth, which the hand does not hide) keep detecting; a value given wins; results record it."""
+    assert make_policy("closed_loop", clutter, options={"detector": "rngnet"}).resolved()["lock_dist"] \
+        == PREGRASP_HEIGHT
+    env = gym.make("HandoverGrasp-v0", obs_mode="state")
+    for tier in ("oracle", "noisy_oracle"):
+        assert make_policy("closed_loop", env, options={"detector": tier}).lock_dist == 0.0
+    assert make_policy("closed_loop", env, options={"detector": "oracle", "lock_dist": 0.05}).lock_dist == 0.05
+    with pytest.raises(ValueError, match="lock_dist"):
+        make_policy("closed_loop", env, options={"detector": "oracle", "lock_dist": -0.1})
+    env.close()
 
 
 def test_oracle_tier_grasps_a_belt_object():

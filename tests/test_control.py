@@ -249,6 +249,29 @@ def test_the_tracked_state_resyncs_to_the_measured_ee():
     assert ctrl.step(p, rz(0.2) @ R0, tgt).status.resynced  # and a yaw that slipped 0.2 rad
 
 
+def _sluggish_chase(feedback_gain: float) -> np.ndarray:
+    """Chase a constant-velocity target with an EE that realises 90 % of each command: the tracking errors (m)."""
+    ctrl = make(feedback_gain=feedback_gain)
+    vt, start = np.array([0.0, -0.1, 0.0]), np.array([0.55, 0.2, 0.3])
+    p, err = np.array([0.5, 0.1, 0.35]), []
+    for k in range(120):
+        goal = start + vt * k * DT
+        err.append(np.linalg.norm(p - goal))
+        p = p + 0.9 * ctrl.step(p, R0, Target(goal, vt, R0)).linear * DT
+    return np.array(err)
+
+
+def test_feedback_removes_the_lag_of_an_arm_that_undershoots_the_command():
+    """An arm that realises less than the command falls behind the plan by less than the re-sync threshold; the
+    feedback term brings it back onto the target."""
+    without, with_fb = _sluggish_chase(0.0)[80:], _sluggish_chase(5.0)[80:]
+    assert without.mean() > 0.003  # a few mm behind, re-synced only at 5 mm
+    # a proportional loop: the steady lag is v (1 - r) / (r k) = 0.1 * 0.1 / (0.9 * 5) = 2.2 mm, and it stays there
+    assert with_fb.max() == pytest.approx(0.1 * 0.1 / (0.9 * 5.0), rel=0.1)
+    assert with_fb.max() - with_fb.min() < 1e-4
+    assert ControllerOptions().feedback_gain == 5.0
+
+
 class _FailingRuckig:
     def __init__(self, how):
         self.how = how
