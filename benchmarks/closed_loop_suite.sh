@@ -3,12 +3,12 @@
 # motion families and the stereo row: 20 episodes from seed 0), latency auto, 2 worker processes. Each command resumes
 # from its JSONL
 # stream, so the suite can be stopped and started again. The sweep's 0.05 and 0.15 m/s cells of the RGB-D tier and
-# the ablation's "full" cells are the first 20 seeds of the 50-episode runs (c5, c15, hh).
+# the ablation's "full" cells are the first 20 seeds of the 50-episode runs (c5, c15, hh) and c25.
 # Usage: bash benchmarks/closed_loop_suite.sh [OUT_DIR] [STEP ...]
 set -euo pipefail
 OUT=${1:-docs/benchmarks/data}
 shift || true
-STEPS=${*:-"c5 o5 c15 hh ohh hm ohm osweep csweep abl var noise nsweep oclutter abl15 abl25 clutter"}
+STEPS=${*:-"c5 o5 c15 c25 hh ohh hm ohm osweep csweep abl var noise nsweep oclutter abl15 abl25 clutter"}
 mkdir -p "$OUT"
 B=".venv/bin/dyngrasp"
 RUN=(--executor process --workers 2 --no-progress --resume)
@@ -22,6 +22,8 @@ for step in $STEPS; do case $step in
         --episodes 50 --seed 0 "${STATE[@]}" ;;
   c15) bench conveyor_15_rgbd --env ConveyorGrasp-v0 --policy closed_loop --episodes 50 --seed 0 \
         --set conveyor.speed=0.15 ;;
+  c25) bench conveyor_25_rgbd --env ConveyorGrasp-v0 --policy closed_loop --episodes 20 --seed 0 \
+        --set conveyor.speed=0.25 ;;  # the ablation's "full" cell at 25 cm/s
   hh) bench handover_hold_rgbd --env HandoverGrasp-v0 --policy closed_loop --episodes 50 --seed 0 ;;
   hm) bench handover_move_rgbd --env HandoverGrasp-v0 --policy closed_loop --episodes 50 --seed 0 \
         --set handover.motion=reach_move ;;

@@ -12,7 +12,8 @@
   control period, the action's limits). Nothing else of the env is read (``tests/test_public_interface.py``), and
   never ``info``. While a target is tracked the mask is cut to ``track_radius`` around its predicted position.
   Depth with an estimated noise of 1 mm or more is filtered first (``denoise``, :mod:`dyngrasp.depth_filter`);
-  ``exclude_skin`` leaves skin-coloured pixels (a giver's hand) out of the detector's mask.
+  ``exclude_skin`` leaves skin-coloured pixels (a giver's hand) out of the detector's mask (by default in the
+  handover, whose description says a giver's hand is there).
 * ``oracle``: :class:`dyngrasp.privileged.OraclePerceiver`, the ground-truth grasps posed at the true object
   poses of ``info["objects"]``, collision-checked against ``info["obstacles"]``, delivered at the frame rate
   (``privileged: true`` in results). ``noisy_oracle``: the same degraded (``noise_position``,
@@ -186,9 +187,11 @@ class ClosedLoopPolicy:
         # detectors fit the support plane and test collisions on the masked cloud: the support stays in
         self.mask_mode = o.mask if o.mask != "auto" else ("foreground" if o.detector == "rngnet" else "workspace")
         self.mask_options = MaskOptions(mode=self.mask_mode, fg_height=o.fg_height, track_radius=o.track_radius)
+        # the handover's description says a giver's hand is there (not where): its skin stays out of the mask
+        self.exclude_skin = o.exclude_skin if o.exclude_skin is not None else self.desc.scene == "handover"
         self.perceiver = Perceiver(self.detector, self.layout, self.mask_options,
                                    ClearanceOptions() if o.clearance_check else None, DenoiseOptions(mode=o.denoise),
-                                   exclude_skin=o.exclude_skin)
+                                   exclude_skin=self.exclude_skin)
         self.extra_depth = o.extra_depth
 
     def _make_latency(self, o: ClosedLoopOptions) -> Any:
@@ -221,6 +224,7 @@ class ClosedLoopPolicy:
         if self.detector is not None:
             out["detector"] = detector_config(self.tier, self.detector, self.detector_options)
             out["mask"] = self.mask_mode
+            out["exclude_skin"] = self.exclude_skin
         return out
 
     def seed(self, seed: int) -> None:

@@ -71,9 +71,10 @@ class ClosedLoopOptions:
     denoise: Literal["auto", "never"] = field(default="auto", metadata={
         "help": "rgbd tiers: filter the depth (median + bilateral) when its estimated noise is 1 mm or more "
                 "before the mask and the clearance test (auto), or never (dyngrasp.depth_filter)"})
-    exclude_skin: bool = field(default=False, metadata={
+    exclude_skin: bool | None = field(default=None, metadata={
         "help": "rgbd tiers: leave skin-coloured pixels (a giver's hand) out of the detector's mask "
-                "(dyngrasp.perception.skin_pixels); off: 3/10 against 4/10 on handover seeds 100-109"})
+                "(dyngrasp.perception.skin_pixels); None: on where the scene description says a giver's hand is "
+                "there (the handover: 10/20 against 6/20 on tuning seeds 100-119, collisions 2 against 7)"})
     max_tilt_deg: float = _f(35.0, 0.0, 60.0, "deg: steepest approach tilt from straight down")
     oracle_max_tilt_deg: float = _f(20.0, 0.0, 60.0, "deg: the same for the oracle tiers' ground-truth grasps")
     max_width: float = _f(MAX_OPENING, 0.01, MAX_OPENING, "m")

@@ -182,6 +182,17 @@ def test_the_descent_stops_detecting_only_where_a_camera_would_see_the_hand(clut
     env.close()
 
 
+def test_skin_stays_out_of_the_mask_where_the_scene_has_a_giver(clutter):
+    """exclude_skin's default follows the public scene description: on in the handover, off elsewhere; a value
+    given wins; results record it."""
+    assert make_policy("closed_loop", clutter, options={"detector": "heuristic", "latency": 0}
+                       ).resolved()["exclude_skin"] is False
+    env = gym.make("HandoverGrasp-v0")
+    assert make_policy("closed_loop", env).resolved()["exclude_skin"] is True
+    assert make_policy("closed_loop", env, options={"exclude_skin": False}).perceiver.exclude_skin is False
+    env.close()
+
+
 def test_oracle_tier_grasps_a_belt_object():
     env = gym.make("ConveyorGrasp-v0", obs_mode="state")
     pol = make_policy("closed_loop", env, options={"detector": "oracle"})
