@@ -33,13 +33,14 @@ target's velocity, and commands that trajectory's velocity over the next step:
   threshold that stays; use it with ``resync_distance=0``. Both are samples (box-filtered ones for "mean") of
   one jerk-limited curve, so their finite differences respect the limits.
 * **Feedback.** A real arm does not realise the command exactly: the env's damped least-squares IK and
-  velocity motors realised 0.89 of the commanded EE velocity (mean over one handover descent, seed 100), so the
-  EE falls behind the plan by a few millimetres, under the re-sync threshold, and stays there (5-6 mm lateral
-  error through a descent). The command therefore adds ``feedback_gain`` x (planned - measured position), a
-  proportional correction of at most ``feedback_gain * resync_distance`` (25 mm/s at the defaults); beyond the
-  threshold the plan re-syncs instead. The correction is not jerk-limited (the plan is); with an EE that follows
-  the command exactly it is zero. The command stays clipped to the velocity limit. Only with
-  ``velocity_sample="mean"``: under ``"end"`` the EE leads the plan by design (above).
+  velocity motors realised 0.89 of the commanded EE velocity (mean over the approach and descent of one handover
+  episode), so the EE falls behind the plan by a few millimetres, under the re-sync threshold, and stays there
+  (5-6 mm lateral error through that descent; 3-4 mm with the feedback). The command therefore adds
+  ``feedback_gain`` x (planned - measured position), a proportional correction of at most
+  ``feedback_gain * resync_distance`` (25 mm/s at the defaults); beyond the threshold the plan re-syncs instead.
+  The correction is not jerk-limited (the plan is); with an EE that follows the command exactly it is zero. The
+  command stays clipped to the velocity limit. Only with ``velocity_sample="mean"``: under ``"end"`` the EE leads
+  the plan by design (above).
 * **Workspace.** Open-source ruckig ignores position limits, so the target is clipped into the workspace box
   (its velocity zeroed on the clipped axes: the derivative of the clip). A target heading for a face is
   followed until the hand could no longer stop before that face (ruckig's braking point one step ahead), or

@@ -261,11 +261,12 @@ def _sluggish_chase(feedback_gain: float) -> np.ndarray:
     return np.array(err)
 
 
-def test_feedback_removes_the_lag_of_an_arm_that_undershoots_the_command():
+def test_feedback_holds_an_arm_that_undershoots_the_command_close_to_the_target():
     """An arm that realises less than the command falls behind the plan by less than the re-sync threshold; the
-    feedback term brings it back onto the target."""
+    feedback term holds it at the proportional loop's small steady lag instead."""
     without, with_fb = _sluggish_chase(0.0)[80:], _sluggish_chase(5.0)[80:]
     assert without.mean() > 0.003  # a few mm behind, re-synced only at 5 mm
+    assert with_fb.max() < without.mean()
     # a proportional loop: the steady lag is v (1 - r) / (r k) = 0.1 * 0.1 / (0.9 * 5) = 2.2 mm, and it stays there
     assert with_fb.max() == pytest.approx(0.1 * 0.1 / (0.9 * 5.0), rel=0.1)
     assert with_fb.max() - with_fb.min() < 1e-4
