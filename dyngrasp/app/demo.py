@@ -37,7 +37,8 @@ __all__ = ["add_parser", "main", "demo_command", "SCENES", "DEFAULT_SWEEPS", "pr
            "side_by_side", "load_sweep", "sweep_label", "plot_success_vs_speed", "run_scene"]
 
 SCENES = {"conveyor": "ConveyorGrasp-v0", "handover": "HandoverGrasp-v0"}
-DEFAULT_SWEEPS = ("docs/benchmarks/data/speed_sweep_oracle.json", "docs/benchmarks/data/speed_sweep_rgbd_all.json")
+DEFAULT_SWEEPS = ("docs/benchmarks/data/feedback/speed_sweep_oracle.json",
+                  "docs/benchmarks/data/feedback/speed_sweep_rgbd_all.json")
 SPEED_PARAM = "conveyor.speed"
 NEAR = 0.01  # m: camera-frame depth below which a point is not drawn (behind or at the camera)
 HOLD_S = 1.0  # s of video the last frame of an episode is held with its outcome
